@@ -1,0 +1,1 @@
+"""descriptor: the cylindrical volume descriptor and its batched azimuth rotations."""

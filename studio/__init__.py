@@ -1,0 +1,1 @@
+"""studio: the studio simulator (bodies, loose clothing, camera ring, silhouette rendering)."""

@@ -41,7 +41,8 @@ __all__ = [
 def _as_matrix(name: str, value, shape: tuple[int, ...], camera: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != shape:
-        raise ValueError(f"camera {camera!r}: {name} must have shape {shape}, got {arr.shape}")
+        raise ValueError(f"camera {camera!r}: {name} must have shape {shape}, got {arr.shape}; "
+                         "fix the calibration")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"camera {camera!r}: {name} has non-finite entries; fix the calibration")
     arr = arr.copy()
@@ -89,14 +90,16 @@ class Camera:
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise ValueError(
                 f"camera {self.name!r}: image size must be positive, got "
-                f"{self.width}x{self.height}"
+                f"{self.width}x{self.height}; give the image size in pixels"
             )
         set_(self, "width", int(self.width))
         set_(self, "height", int(self.height))
         if not np.allclose(self.R @ self.R.T, np.eye(3), atol=1e-6) or np.linalg.det(self.R) < 0:
-            raise ValueError(f"camera {self.name!r}: R is not a rotation matrix (R R^T != I)")
+            raise ValueError(f"camera {self.name!r}: R is not a rotation matrix (R R^T != I or "
+                             "det < 0); give an orthonormal R with det +1")
         if abs(self.K[2, 2]) < 1e-12 or self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
-            raise ValueError(f"camera {self.name!r}: K must have positive focal lengths")
+            raise ValueError(f"camera {self.name!r}: K must have positive focal lengths and "
+                             "K[2, 2] != 0; fix the intrinsics")
 
     @property
     def center(self) -> np.ndarray:
@@ -197,17 +200,21 @@ def pixel_to_camera(camera: Camera, pixels: np.ndarray, depth: np.ndarray) -> np
     """Pixels ``(..., 2)`` at the given camera depth ``(...,)`` to camera coordinates."""
     pixels = np.asarray(pixels, dtype=np.float64)
     shape = pixels.shape[:-1]
-    flat = pixels.reshape(-1, 1, 2)
+    # Invert K by hand: OpenCV's undistortPoints ignores the skew K[0, 1], which
+    # camera_to_pixel applies (real calibrations, e.g. the WD2 set, have one).
+    K = camera.K
+    y = (pixels[..., 1] - K[1, 2]) / K[1, 1]
+    x = (pixels[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    xy = np.stack([x, y], axis=-1)
     if camera.has_distortion:
-        # Iterative undistortion to numerical precision (the default 5 iterations leave ~1e-4 px).
+        # Iterative undistortion of the normalised coordinates (identity camera matrix) to
+        # numerical precision: the default 5 iterations leave ~1e-4 px. (cv2 5 has no
+        # undistortPointsIter; undistortPoints takes the criteria.)
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
-        xy = cv2.undistortPointsIter(flat, camera.K, camera.dist, None, None, criteria)
+        flat = np.ascontiguousarray(xy.reshape(-1, 1, 2))
+        eye = np.eye(3)
+        xy = cv2.undistortPoints(flat, eye, camera.dist, None, eye, eye, criteria)
         xy = xy.reshape(*shape, 2)
-    else:
-        K = camera.K
-        y = (pixels[..., 1] - K[1, 2]) / K[1, 1]
-        x = (pixels[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-        xy = np.stack([x, y], axis=-1)
     depth = np.asarray(depth, dtype=np.float64)
     return np.concatenate([xy * depth[..., None], depth[..., None]], axis=-1)
 

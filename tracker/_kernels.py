@@ -1,0 +1,178 @@
+"""Jitted kernels of the particle filter: inverse-CDF resampling and log-weight algebra.
+
+Arrays and static sizes only (no objects, no configuration). Every resampling scheme draws its
+uniforms here and maps them to ancestor indices through the one :func:`inverse_cdf` kernel
+(Chopin & Papaspiliopoulos, *An Introduction to Sequential Monte Carlo*, 2020, ch. 9; the
+``particles`` library's ``inverse_cdf``). Dtypes are explicit so that the kernels behave the same
+whether ``jax_enable_x64`` is on or off: indices are int32, and the uniforms take the floating dtype
+of the weights.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+__all__ = [
+    "inverse_cdf",
+    "ess",
+    "normalise_log_weights",
+    "systematic_uniforms",
+    "stratified_uniforms",
+    "multinomial_uniforms",
+    "systematic",
+    "stratified",
+    "multinomial",
+    "residual",
+    "SCHEMES",
+]
+
+
+def _float_dtype(weights):
+    # float32 unless the caller deliberately passes float64 weights (with x64 on).
+    return weights.dtype if jnp.issubdtype(weights.dtype, jnp.floating) else jnp.float32
+
+
+@jax.jit
+def inverse_cdf(uniforms, weights):
+    """Ancestor indices ``a_m`` with ``C[a_m - 1] <= u_m * C[-1] < C[a_m]``, ``C = cumsum(W)``.
+
+    Parameters
+    ----------
+    uniforms : (m,) float in [0, 1)
+        Need not be sorted (``searchsorted`` does not rely on it).
+    weights : (n,) float >= 0
+        Unnormalised weights, at least one positive.
+
+    Returns
+    -------
+    (m,) int32
+        Indices in ``[0, n)``; a zero-weight particle is never chosen.
+    """
+    dtype = _float_dtype(weights)
+    weights = weights.astype(dtype)
+    cdf = jnp.cumsum(weights)
+    # side="right" skips zero-weight particles even when u * total lands exactly on a step;
+    # "scan_unrolled" is a vectorised binary search, the fastest method on CPU at n ~ 200.
+    targets = uniforms.astype(dtype) * cdf[-1]
+    idx = jnp.searchsorted(cdf, targets, side="right", method="scan_unrolled")
+    # Rounding can push u * total to >= cdf[-1]; fall back on the last positive-weight particle
+    # (not blindly n - 1, which may have zero weight).
+    n = weights.shape[0]
+    last_positive = n - 1 - jnp.argmax(weights[::-1] > 0)
+    return jnp.minimum(idx, last_positive).astype(jnp.int32)
+
+
+@jax.jit
+def normalise_log_weights(log_weights):
+    """Log-weights shifted so that ``logsumexp == 0``, and the shift (the log of the total).
+
+    Parameters
+    ----------
+    log_weights : (n,) float
+        ``-inf`` allowed for some entries (zero weight), not for all.
+
+    Returns
+    -------
+    normalised : (n,) float
+    log_total : () float
+    """
+    log_total = jax.nn.logsumexp(log_weights)
+    return log_weights - log_total, log_total
+
+
+@jax.jit
+def ess(log_weights):
+    """Effective sample size ``(sum W)^2 / sum W^2`` from (unnormalised) log-weights.
+
+    Parameters
+    ----------
+    log_weights : (n,) float
+
+    Returns
+    -------
+    () float
+        In ``[1, n]``; computed in the log domain, so huge or tiny weights do not overflow.
+    """
+    return jnp.exp(2.0 * jax.nn.logsumexp(log_weights) - jax.nn.logsumexp(2.0 * log_weights))
+
+
+# --- uniforms of each scheme ------------------------------------------------------------------
+
+
+@partial(jax.jit, static_argnums=(1, 2))
+def systematic_uniforms(key, m: int, dtype=jnp.float32):
+    """``(k + U) / m`` for k = 0..m-1 with one ``U ~ U[0, 1)`` shared by all."""
+    u = jax.random.uniform(key, (), dtype=dtype)
+    return (jnp.arange(m, dtype=dtype) + u) / m
+
+
+@partial(jax.jit, static_argnums=(1, 2))
+def stratified_uniforms(key, m: int, dtype=jnp.float32):
+    """``(k + U_k) / m`` for k = 0..m-1, one independent ``U_k`` per stratum."""
+    u = jax.random.uniform(key, (m,), dtype=dtype)
+    return (jnp.arange(m, dtype=dtype) + u) / m
+
+
+@partial(jax.jit, static_argnums=(1, 2))
+def multinomial_uniforms(key, m: int, dtype=jnp.float32):
+    """``m`` independent ``U[0, 1)`` draws (unsorted: :func:`inverse_cdf` does not need order)."""
+    return jax.random.uniform(key, (m,), dtype=dtype)
+
+
+# --- schemes: (key, weights (n,), m) -> (m,) int32 --------------------------------------------
+
+
+@partial(jax.jit, static_argnums=(2,))
+def systematic(key, weights, m: int):
+    """Systematic resampling (one uniform, m evenly spaced points)."""
+    return inverse_cdf(systematic_uniforms(key, m, _float_dtype(weights)), weights)
+
+
+@partial(jax.jit, static_argnums=(2,))
+def stratified(key, weights, m: int):
+    """Stratified resampling (one uniform per stratum of width 1/m)."""
+    return inverse_cdf(stratified_uniforms(key, m, _float_dtype(weights)), weights)
+
+
+@partial(jax.jit, static_argnums=(2,))
+def multinomial(key, weights, m: int):
+    """Multinomial resampling (m independent draws)."""
+    return inverse_cdf(multinomial_uniforms(key, m, _float_dtype(weights)), weights)
+
+
+@partial(jax.jit, static_argnums=(2,))
+def residual(key, weights, m: int):
+    """Residual resampling: ``floor(m W_i)`` copies of particle i, the rest multinomial.
+
+    Both parts go through :func:`inverse_cdf`: the deterministic copies are the inverse CDF of the
+    integer counts at the mid-points ``k + 1/2`` (k = 0..R-1, R = total count), which is exactly
+    ``repeat(arange(n), counts)``; slots ``k >= R`` take multinomial draws on the residual weights
+    ``m W_i - floor(m W_i)``. Shapes stay fixed although R varies with the weights.
+    """
+    dtype = _float_dtype(weights)
+    w = weights.astype(dtype)
+    w = w / jnp.sum(w)
+    scaled = m * w
+    counts = jnp.floor(scaled)
+    n_copies = jnp.sum(counts).astype(jnp.int32)
+    k = jnp.arange(m, dtype=dtype)
+    # u * R = k + 1/2 lands strictly between integer steps of cumsum(counts): no rounding ties.
+    # When R = 0 (all m W_i < 1) the deterministic part is unused; avoid dividing by zero.
+    r = jnp.maximum(n_copies, 1).astype(dtype)
+    copies = inverse_cdf((k + 0.5) / r, jnp.where(n_copies > 0, counts, jnp.ones_like(counts)))
+    rest = jnp.maximum(scaled - counts, 0.0)
+    # The residuals sum to m - R >= 1 whenever a slot needs them; guard the all-zero case anyway.
+    rest = jnp.where(jnp.sum(rest) > 0, rest, w)
+    drawn = inverse_cdf(multinomial_uniforms(key, m, dtype), rest)
+    return jnp.where(jnp.arange(m) < n_copies, copies, drawn)
+
+
+SCHEMES = {
+    "systematic": systematic,
+    "stratified": stratified,
+    "multinomial": multinomial,
+    "residual": residual,
+}

@@ -1,0 +1,224 @@
+"""Minimisation with optimistix, stepped in jitted chunks so progress and history can be shown.
+
+``optx.minimise`` runs to the end inside one XLA while-loop and returns only the final point. We
+use optimistix's interactive API instead (``solver.init`` / ``solver.step`` /
+``solver.terminate``): a jitted ``lax.scan`` runs ``chunk`` solver steps at a time and records the
+objective of the last accepted point after each step; a Python loop over chunks updates a tqdm
+bar and stops when the solver terminates or the step budget is spent. The chunk function is
+compiled once per (solver, objective, shapes) and its compile time is reported apart from the run
+time.
+
+A solver "step" is one objective-and-gradient evaluation (a line-search trial); ``n_iter`` counts
+accepted steps, which is what the history is indexed by.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from tqdm.auto import tqdm
+
+__all__ = ["OPTIMISERS", "MinimiseResult", "make_solver", "minimise"]
+
+
+class ArmijoGradientDescent(optx.AbstractGradientDescent):
+    """Plain steepest descent with a backtracking Armijo line search (the baseline optimiser)."""
+
+    rtol: float
+    atol: float
+    norm: Callable = optx.max_norm
+    descent: optx.SteepestDescent = optx.SteepestDescent()
+    search: optx.BacktrackingArmijo = optx.BacktrackingArmijo()
+
+
+OPTIMISERS = ("lbfgs", "bfgs", "cg", "gd")
+
+
+def make_solver(name: str, *, rtol: float = 1e-9, atol: float = 1e-9) -> optx.AbstractMinimiser:
+    """The optimistix minimiser called ``name`` (one of ``OPTIMISERS``).
+
+    ``lbfgs`` (default everywhere: O(n) memory, the GPDM has N*q + ~10 parameters), ``bfgs``
+    (dense inverse Hessian: fine for small problems), ``cg`` (Polak-Ribiere nonlinear conjugate
+    gradient, the closest to the scaled conjugate gradient of Wang's code) and ``gd`` (steepest
+    descent with backtracking, the baseline of the benchmark).
+    """
+    if name == "lbfgs":
+        return optx.LBFGS(rtol=rtol, atol=atol, history_length=20)
+    if name == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    if name == "cg":
+        return optx.NonlinearCG(rtol=rtol, atol=atol)
+    if name == "gd":
+        return ArmijoGradientDescent(rtol=rtol, atol=atol)
+    raise ValueError(f"unknown optimiser {name!r}; use one of {OPTIMISERS}")
+
+
+@dataclass(frozen=True, slots=True)
+class MinimiseResult:
+    """Outcome of :func:`minimise`.
+
+    Attributes
+    ----------
+    y : pytree
+        Best point (the last accepted one).
+    history : (n_iter + 1,) float64
+        Objective at the start and after each accepted step.
+    n_iter : int
+        Accepted steps.
+    n_evals : int
+        Objective-and-gradient evaluations (solver steps).
+    converged : bool
+        The solver's own termination test fired before the budget ran out.
+    compile_s, run_s : float
+        Seconds compiling the chunk function and running the steps (excluding compilation).
+    """
+
+    y: Any
+    history: np.ndarray
+    n_iter: int
+    n_evals: int
+    converged: bool
+    compile_s: float
+    run_s: float
+
+
+_CACHE: dict[Any, Any] = {}
+_OPTIONS: dict[str, Any] = {}
+_TAGS: frozenset = frozenset()
+
+
+def _shape_key(tree: Any) -> Any:
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((np.shape(x), jnp.asarray(x).dtype.str) for x in leaves)
+
+
+def _compiled(solver, fn, chunk: int, y, args):
+    """Compiled (init, chunk) for this solver / objective / shapes, and the compile seconds."""
+    key = (solver, fn, chunk, _shape_key(y), _shape_key(args))
+    if key in _CACHE:
+        return _CACHE[key], 0.0
+    f_struct = jax.ShapeDtypeStruct((), jnp.float64)
+
+    # The solver state holds non-array leaves (lineax operators closing over jaxprs) that cannot
+    # cross a jit boundary, so only its array part travels between chunks; each traced function
+    # rebuilds the static part by tracing ``init`` itself (optimistix's own loop does the same
+    # partition and relies on the static part being unchanged by ``step``).
+    def static_state(y, args):
+        return eqx.partition(
+            solver.init(fn, y, args, _OPTIONS, f_struct, None, _TAGS), eqx.is_array
+        )
+
+    def init(y, args):
+        return static_state(y, args)[0]
+
+    def run_chunk(y, dyn, done, limit, args):
+        """Up to ``limit`` (<= chunk) solver steps; stops early once the solver terminates."""
+        static = static_state(y, args)[1]
+
+        def body(carry, i):
+            y, dyn, done = carry
+            state = eqx.combine(dyn, static)
+            f_before, first = state.f_info.f, state.first_step
+            skip = done | (i >= limit)
+
+            def do_step(operand):
+                y, dyn = operand
+                y, state, _ = solver.step(fn, y, args, _OPTIONS, eqx.combine(dyn, static), _TAGS)
+                return y, eqx.partition(state, eqx.is_array)[0]
+
+            y, dyn = jax.lax.cond(skip, lambda o: o, do_step, (y, dyn))
+            state = eqx.combine(dyn, static)
+            stop, _ = solver.terminate(fn, y, args, _OPTIONS, state, _TAGS)
+            f_after = state.f_info.f
+            # The first step evaluates y0 and is always accepted; later ones are accepted exactly
+            # when the objective of the last accepted point changes (Armijo: it decreases).
+            accepted = ~skip & (first | (f_after != f_before))
+            return (y, dyn, done | (stop & ~skip)), (f_after, accepted, ~skip)
+
+        (y, dyn, done), (fs, accepted, stepped) = jax.lax.scan(
+            body, (y, dyn, done), jnp.arange(chunk)
+        )
+        return y, dyn, done, fs, accepted, stepped
+
+    t0 = time.perf_counter()
+    init_c = jax.jit(init).lower(y, args).compile()
+    dyn0 = init_c(y, args)
+    chunk_c = jax.jit(run_chunk).lower(y, dyn0, jnp.array(False), jnp.int32(chunk), args).compile()
+    compile_s = time.perf_counter() - t0
+    _CACHE[key] = (init_c, chunk_c)
+    return (init_c, chunk_c), compile_s
+
+
+def minimise(
+    fn: Callable[[Any, Any], tuple[jax.Array, None]],
+    y0: Any,
+    args: Any,
+    *,
+    optimiser: str = "lbfgs",
+    max_iters: int = 500,
+    rtol: float = 1e-9,
+    atol: float = 1e-9,
+    chunk: int = 25,
+    progress: bool = True,
+    desc: str = "fit",
+) -> MinimiseResult:
+    """Minimise ``fn(y, args) -> (scalar, None)`` from ``y0`` with an optimistix solver.
+
+    Parameters
+    ----------
+    fn : callable
+        Pure, module-level (its identity is part of the compile cache key) objective returning
+        ``(value, None)``; differentiated by optimistix with ``jax`` autodiff.
+    y0 : pytree of float64 arrays
+    args : pytree of arrays passed through to ``fn``
+    optimiser : str
+        See :func:`make_solver`.
+    max_iters : int
+        Budget of solver steps (objective-and-gradient evaluations).
+    chunk : int
+        Steps per jitted call (progress granularity).
+    progress : bool
+        Show a tqdm bar with the current objective.
+    """
+    if max_iters < 1:
+        raise ValueError(f"max_iters must be >= 1, got {max_iters}")
+    solver = make_solver(optimiser, rtol=rtol, atol=atol)
+    chunk = int(min(chunk, max_iters))
+    (init_c, chunk_c), compile_s = _compiled(solver, fn, chunk, y0, args)
+    t0 = time.perf_counter()
+    state = init_c(y0, args)
+    y, done = y0, jnp.array(False)
+    history: list[float] = []
+    n_evals = 0
+    bar = tqdm(total=max_iters, desc=desc, disable=not progress, leave=False)
+    try:
+        while n_evals < max_iters and not bool(done):
+            limit = jnp.int32(min(chunk, max_iters - n_evals))
+            y, state, done, fs, accepted, stepped = chunk_c(y, state, done, limit, args)
+            fs, accepted = np.asarray(fs), np.asarray(accepted)
+            history.extend(float(f) for f in fs[accepted])
+            n_evals += int(np.sum(np.asarray(stepped)))
+            bar.update(int(np.sum(np.asarray(stepped))))
+            bar.set_postfix(objective=f"{history[-1]:.6g}")
+    finally:
+        bar.close()
+    jax.block_until_ready(y)
+    run_s = time.perf_counter() - t0
+    hist = np.asarray(history, dtype=np.float64)
+    return MinimiseResult(
+        y=y,
+        history=hist,
+        n_iter=max(len(history) - 1, 0),
+        n_evals=n_evals,
+        converged=bool(done),
+        compile_s=compile_s,
+        run_s=run_s,
+    )

@@ -1,0 +1,99 @@
+"""GPDM objective: jax.grad against central finite differences; input checks."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gpdm_jax  # noqa: F401  (float64)
+from gpdm_jax import GPDM, _objective
+from gpdm_jax.gpdm import dynamics_pairs
+
+FD_STEP = 1e-5
+FD_RTOL = 1e-6  # central differences on f ~ 1e2-1e3: truncation ~h^2, round-off ~1e-16 f / h
+
+
+def test_gradient_matches_finite_differences(global_random_seed):
+    """Directional derivatives along random directions, all parameters at once, with floors on."""
+    rng = np.random.default_rng(global_random_seed)
+    # Same shapes as reference case a (N=40, D=12, d=3) so the compiled function is reused.
+    N, D, d = 40, 12, 3
+    X = 0.7 * rng.standard_normal((N, d))
+    Y = np.tanh(X @ rng.standard_normal((d, D))) + 0.05 * rng.standard_normal((N, D))
+    Y -= Y.mean(0)
+    segments = [0, 17]
+    in_idx, out_idx = dynamics_pairs(segments, N)
+    base = (
+        jnp.asarray(Y),
+        jnp.asarray(in_idx),
+        jnp.asarray(out_idx),
+        jnp.asarray(np.array(segments, dtype=np.int32)),
+        4.0,
+        1.0,
+        1e6,
+        1e-6,
+        1e-4,
+        1e-10,
+    )
+    obs = {"log_lengthscale": 0.2, "log_variance": -0.1, "log_noise": -3.0}
+    dyn = {"log_linear": -0.5, "log_lengthscale": 0.3, "log_variance": -0.2, "log_noise": -4.0}
+    log_w = 0.3 * rng.standard_normal(D)
+
+    def pack(v):
+        i = N * d
+        Xv = v[:i].reshape(N, d)
+        o = dict(zip(obs, v[i : i + 3], strict=True))
+        dy = dict(zip(dyn, v[i + 3 : i + 7], strict=True))
+        return Xv, o, dy, v[i + 7 :]
+
+    v0 = np.concatenate([X.ravel(), list(obs.values()), list(dyn.values()), log_w])
+
+    def f_and_g(v):
+        f, g = _objective.value_and_grad_parts_jit(*[_j(a) for a in pack(v)], *base)
+        gX, go, gd, gw = g
+        flat = np.concatenate(
+            [
+                np.asarray(gX).ravel(),
+                [float(go[k]) for k in obs],
+                [float(gd[k]) for k in dyn],
+                np.asarray(gw),
+            ]
+        )
+        return float(f), flat
+
+    _, g = f_and_g(v0)
+    for _ in range(3):
+        u = rng.standard_normal(v0.size)
+        u /= np.linalg.norm(u)
+        fd = (f_and_g(v0 + FD_STEP * u)[0] - f_and_g(v0 - FD_STEP * u)[0]) / (2 * FD_STEP)
+        np.testing.assert_allclose(g @ u, fd, rtol=FD_RTOL, atol=1e-6)
+
+
+def _j(a):
+    if isinstance(a, dict):
+        return {k: jnp.float64(v) for k, v in a.items()}
+    return jnp.asarray(a)
+
+
+def test_pairs_never_cross_sequence_starts():
+    in_idx, out_idx = dynamics_pairs([0, 5, 9], 12)
+    np.testing.assert_array_equal(out_idx, [1, 2, 3, 4, 6, 7, 8, 10, 11])
+    np.testing.assert_array_equal(in_idx, out_idx - 1)
+
+
+@pytest.mark.parametrize("segments", [[1], [0, 0], [0, 12], [[0]]])
+def test_bad_segments_refused(segments):
+    with pytest.raises(ValueError, match="segments"):
+        dynamics_pairs(segments, 12)
+
+
+def test_fit_refuses_bad_input():
+    with pytest.raises(ValueError, match="finite"):
+        GPDM(2).fit(np.full((10, 3), np.nan))
+    with pytest.raises(ValueError, match="latent_dim"):
+        GPDM(12).fit(np.zeros((10, 3)))
+    with pytest.raises(ValueError, match="optimiser"):
+        GPDM(2, optimiser="adam").fit(np.zeros((10, 3)))
+    with pytest.raises(ValueError, match="not fitted"):
+        GPDM(2).posterior()

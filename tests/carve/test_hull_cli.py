@@ -1,0 +1,76 @@
+"""`volpose carve` and `volpose describe` on a tiny synthetic capture."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.reference.carve_ref import camera_ring, ellipsoid_silhouettes, sphere
+
+BOX = "-0.5,-0.5,0,0.5,0.5,1.2"
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    from carve.calibration import Calibration
+    from carve.capture import CaptureWriter
+
+    cams = camera_ring(4, radius=2.5, heights=(1.8, 1.2), target=(0.0, 0.0, 0.6),
+                       focal=160.0, width=160, height=120)
+    out = tmp_path_factory.mktemp("cli") / "capture"
+    frames = [ellipsoid_silhouettes(cams, [sphere((0.1 * i, 0.0, 0.6), 0.25)]) for i in (0, 1)]
+    frames.append(np.zeros_like(frames[0]))  # nobody in the box
+    with CaptureWriter(out, Calibration(cameras=cams)) as w:
+        for i, f in enumerate(frames):
+            w.write_frame(i, f)
+    return out, cams, frames
+
+
+def test_carve_writes_every_frame(capture, tmp_path):
+    from carve.hull import CarvingParams, build_tables, carve
+    from carve.volumes import read_volume
+    from tracker.cli import main
+
+    root, cams, frames = capture
+    out, png = tmp_path / "volumes", tmp_path / "hull.png"
+    assert main(["carve", str(root), "--out", str(out), "--voxel", "0.05", f"--box={BOX}",
+                 "--preview", str(png)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["000000.npz", "000001.npz", "000002.npz"]
+    tables = build_tables(cams, box=[float(v) for v in BOX.split(",")], voxel=0.05,
+                          params=CarvingParams())
+    for i, f in enumerate(frames):
+        grid = read_volume(out / f"{i:06d}.npz")
+        np.testing.assert_array_equal(grid.occupancy, carve(f, tables).occupancy)
+        np.testing.assert_allclose(grid.grid_to_world, tables.spec.grid_to_world)
+    assert read_volume(out / "000002.npz").is_empty
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_describe_writes_the_sequence(capture, tmp_path):
+    from descriptor.sequence import read_descriptors
+    from tracker.cli import main
+
+    root, _, _ = capture
+    out = tmp_path / "d.npz"
+    assert main(["describe", str(root), "--out", str(out), "--voxel", "0.05", f"--box={BOX}",
+                 "--bins", "4,8,2"]) == 0
+    d = read_descriptors(out)
+    assert d["descriptors"].shape == (3, 64)
+    assert d["empty"].tolist() == [False, False, True]
+    assert np.all(np.isfinite(d["descriptors"]))
+    np.testing.assert_allclose(d["descriptors"][:2].sum(axis=1), 1.0, rtol=1e-5)
+    assert d["bins"].tolist() == [4, 8, 2]
+    assert np.isnan(d["centroids"][2]).all() and np.isfinite(d["centroids"][:2]).all()
+
+
+def test_bad_input_exits_2(capture, tmp_path, capsys):
+    from tracker.cli import main
+
+    root, _, _ = capture
+    assert main(["carve", str(tmp_path / "nowhere"), "--out", str(tmp_path / "v")]) == 2
+    assert "volpose carve: error:" in capsys.readouterr().err
+    assert main(["carve", str(root), "--out", str(tmp_path / "v"), f"--box={BOX}",
+                 "--max-missing", "9"]) == 2
+    assert "max_missing" in capsys.readouterr().err
+    assert main(["describe", str(root), "--out", str(tmp_path / "d.txt"), f"--box={BOX}"]) == 2
+    assert not (tmp_path / "d.txt").exists()

@@ -1,0 +1,505 @@
+"""Tracking a capture with a learned model: the latent particle filter plus pose regression.
+
+:class:`VolumeTracker` wraps a :class:`gpdm_jax.model.Model` into a
+:class:`tracker.filter.ParticleFilter` whose model is :class:`tracker.volume_model.GPDMVolumeModel`
+(DESIGN.md section 7), and adds the pose regression (latent -> GP -> pose PCA -> joint angles)
+and the root position (from the hull's centroid). Three ways to use it:
+
+- live: ``state = tracker.init(obs0, key)``, then per frame
+  ``state, frame = tracker.step(state, obs, valid, key)`` (one jitted call: propagate, weight,
+  resample, regress the pose), no look-ahead;
+- a sequence: ``tracker.run(observations, valid, key)`` through ``lax.scan``;
+- many sequences at once: ``tracker.run_batch(...)`` through ``vmap`` (jit-compiled batch
+  evaluation).
+
+:func:`track_capture` does the whole per-frame pipeline on a capture folder (read, carve,
+describe, step) and times each stage.
+
+Example
+-------
+>>> tracker = VolumeTracker(model, TrackingParams(n_particles=200))     # doctest: +SKIP
+>>> result = track_capture(tracker, "capture/")                         # doctest: +SKIP
+>>> result.estimates.angles.shape                                       # doctest: +SKIP
+(300, 40)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gpdm_jax.gp import predict
+from gpdm_jax.model import Model
+from tracker import filter as pf_mod
+from tracker.filter import FilterParams, FilterState, ParticleFilter
+from tracker.output import PoseEstimates
+from tracker.volume_model import PAD_KEY, GPDMVolumeModel, VolumeObservation
+
+__all__ = [
+    "TrackingParams",
+    "FrameEstimate",
+    "VolumeTracker",
+    "TrackResult",
+    "observation_from_descriptor",
+    "stack_observations",
+    "descriptor_params_of",
+    "track_capture",
+]
+
+#: A hull with fewer surface voxels than this is degenerate: the frame has no estimate.
+MIN_SURFACE_VOXELS = 50
+
+
+@dataclass(frozen=True, slots=True)
+class TrackingParams:
+    """Settings of the tracker.
+
+    Parameters
+    ----------
+    n_particles : int
+        Particles in the latent space (default 200).
+    n_psi : int
+        Azimuth candidates per frame around the previous heading (default 16).
+    psi_window : float
+        Half-width (radians) of the candidate window (default 30 degrees).
+    n_search : int
+        Candidates over the whole circle when (re-)initialising (default 32).
+    nu_scale, w_scale : float
+        The widths ``nu`` and ``w`` of the particle weights, in units measured on the training
+        data (see :func:`make_params`).
+    dynamics_noise : float
+        Propagation noise, in units of the RMS latent step of the training sequences.
+    reinit_noise : float
+        Spread of re-initialised particles, in the same units.
+    reinit_log_likelihood : float
+        Re-initialise when the best particle's log-weight falls below this (the person was
+        lost, or came back after a gap).
+    resample_threshold : float
+        Resample when ESS < threshold * n_particles.
+    """
+
+    n_particles: int = 200
+    n_psi: int = 16
+    psi_window: float = math.radians(30.0)
+    n_search: int = 32
+    nu_scale: float = 1.0
+    w_scale: float = 1.0
+    dynamics_noise: float = 0.5
+    reinit_noise: float = 0.5
+    reinit_log_likelihood: float = -30.0
+    resample_threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.n_particles >= 1, "n_particles must be >= 1"),
+            (self.n_psi >= 1, "n_psi must be >= 1"),
+            (0 <= self.psi_window <= math.pi, "psi_window must be in [0, pi]"),
+            (self.n_search >= 1, "n_search must be >= 1"),
+            (self.nu_scale > 0 and self.w_scale > 0, "nu_scale and w_scale must be positive"),
+            (self.dynamics_noise >= 0 and self.reinit_noise >= 0, "noise must be >= 0"),
+            (0 <= self.resample_threshold <= 1, "resample_threshold must be in [0, 1]"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"TrackingParams: {message}")
+
+    def psi_offsets(self) -> tuple[float, ...]:
+        if self.n_psi == 1:
+            return (0.0,)
+        return tuple(float(v) for v in np.linspace(-self.psi_window, self.psi_window, self.n_psi))
+
+
+@partial(jax.tree_util.register_dataclass,
+         data_fields=["angles", "latent", "heading", "has_estimate", "confidence", "ess",
+                      "reinitialised"],
+         meta_fields=[])
+@dataclass(frozen=True)
+class FrameEstimate:
+    """The tracker's output for one frame (from ``run``: stacked over frames).
+
+    Attributes
+    ----------
+    angles : (40,) float32
+        Joint angles (radians) of the evaluated channels (``mocap.POSE_CHANNELS``).
+    latent : (q,) float32
+        Weighted mean of the particles.
+    heading : () float32
+        Body heading (radians about +z), the best azimuth candidate.
+    has_estimate : () bool
+    confidence : () float32
+        ``exp`` of the best particle's log-weight, in [0, 1] (1: a particle sits exactly on the
+        back-mapped point of a training-like volume).
+    ess : () float32
+        Effective sample size before resampling.
+    reinitialised : () bool
+    """
+
+    angles: jax.Array
+    latent: jax.Array
+    heading: jax.Array
+    has_estimate: jax.Array
+    confidence: jax.Array
+    ess: jax.Array
+    reinitialised: jax.Array
+
+
+def descriptor_params_of(model: Model):
+    """The :class:`descriptor.DescriptorParams` a model was trained with."""
+    from descriptor.cylindrical import DescriptorParams
+
+    meta = model.metadata.get("descriptor", {})
+    kw = {k: meta[k] for k in ("nz", "na", "nr", "r_max") if k in meta}
+    if meta.get("radius_edges") is not None:
+        kw["radius_edges"] = tuple(meta["radius_edges"])
+    return DescriptorParams(**kw)
+
+
+def make_params(model: Model, params: TrackingParams) -> dict:
+    """The model's arrays for the filter, with ``nu``, ``w`` and the noise levels set from the
+    training data: ``nu = 2 nu_scale s^2`` with ``s^2`` the mean squared latent step of the
+    training sequences (a particle one typical step from ``x^psi`` keeps ``exp(-1/2)``), and
+    ``w = w_scale * median sigma^2_V`` over the training latent points' back-mapped
+    neighbourhood (``sigma^2_V`` grows away from the training data)."""
+    X = np.asarray(model.gpdm.latent)
+    segments = model.metadata.get("training", {}).get("sequences", [len(X)])
+    starts = np.concatenate([[0], np.cumsum(segments)[:-1]]).astype(int)
+    steps = np.diff(X, axis=0)
+    keep = np.ones(len(steps), bool)
+    keep[starts[1:] - 1] = False  # no step across a sequence boundary
+    s2 = float(np.mean(np.sum(steps[keep] ** 2, axis=1))) if keep.any() else 1.0
+    s = math.sqrt(max(s2, 1e-12))
+    # Observation variance one typical step away from the training points.
+    rng = np.random.default_rng(0)
+    probe = X + rng.normal(size=X.shape) * (s / math.sqrt(X.shape[1]))
+    var = np.asarray(predict(model.gpdm.observation, probe)[1])
+    w = float(np.median(var)) if np.median(var) > 0 else 1.0
+    f64 = partial(jnp.asarray, dtype=jnp.float64)
+    return {
+        "gpdm": model.gpdm,
+        "backmap": model.backmap,
+        "nu": f64(2.0 * params.nu_scale * s2),
+        "w": f64(params.w_scale * w),
+        "dyn_sigma": f64(params.dynamics_noise * s / math.sqrt(X.shape[1])),
+        "reinit_sigma": f64(params.reinit_noise * s / math.sqrt(X.shape[1])),
+    }
+
+
+def observation_from_descriptor(descriptor, capacity: int | None = None
+                                ) -> tuple[VolumeObservation, bool]:
+    """The tracker's observation of one frame, and whether the frame is usable.
+
+    Parameters
+    ----------
+    descriptor : descriptor.Descriptor
+        From :func:`descriptor.describe`.
+    capacity : int, optional
+        Pad to this many voxels, so that frames stack into one array (a descriptor padded to
+        more is kept as it is: :func:`stack_observations` pads the others to it).
+    """
+    # The descriptor's per-frame rotation data: its padded, sorted keys and their count.
+    keys = jnp.asarray(descriptor._keys, jnp.int32)
+    n = jnp.asarray(descriptor._n, jnp.int32)
+    if capacity is not None and capacity > keys.shape[0]:
+        keys = _pad_keys(keys, capacity)
+    valid = (not descriptor.empty) and descriptor.n_surface >= MIN_SURFACE_VOXELS
+    return VolumeObservation(keys, n), bool(valid)
+
+
+def _pad_keys(keys: jax.Array, size: int) -> jax.Array:
+    return jnp.pad(keys, (0, size - keys.shape[0]), constant_values=PAD_KEY)
+
+
+def stack_observations(observations: list[VolumeObservation]) -> VolumeObservation:
+    """Frames ``[obs_t]`` -> one observation with a leading ``(n_frames,)`` axis (padded)."""
+    if not observations:
+        raise ValueError("stack_observations: give at least one frame")
+    cap = max(int(o.keys.shape[0]) for o in observations)
+    return VolumeObservation(jnp.stack([_pad_keys(o.keys, cap) for o in observations]),
+                             jnp.stack([jnp.asarray(o.n, jnp.int32) for o in observations]))
+
+
+def _pose_from_latent(pose_gp, mean, components, x):
+    """Latent ``(q,)`` -> joint angles ``(c,)``: GP mean, inverse PCA, atan2 of (cos, sin)."""
+    z = predict(pose_gp, x[None, :].astype(jnp.float64))[0][0]
+    f = z @ components + mean
+    c = f.shape[0] // 2
+    return jnp.arctan2(f[c:], f[:c])
+
+
+def _frame(pose, est: pf_mod.Estimate) -> FrameEstimate:
+    f32 = jnp.float32
+    return FrameEstimate(
+        angles=pose(est.mean).astype(f32),
+        latent=est.mean.astype(f32),
+        heading=est.aux["heading"].astype(f32),
+        has_estimate=est.has_estimate,
+        confidence=jnp.where(est.has_estimate, jnp.exp(est.max_log_likelihood), 0.0).astype(f32),
+        ess=est.ess.astype(f32),
+        reinitialised=est.reinitialised,
+    )
+
+
+@dataclass(frozen=True)
+class VolumeTracker:
+    """A learned model ready to track (see the module docstring).
+
+    Parameters
+    ----------
+    model : gpdm_jax.model.Model
+    params : TrackingParams
+    """
+
+    model: Model
+    params: TrackingParams = field(default_factory=TrackingParams)
+    filter: ParticleFilter = field(init=False, repr=False)
+    _pose_args: tuple = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        dp = descriptor_params_of(self.model)
+        vm = GPDMVolumeModel(
+            nz=dp.nz, na=dp.na, nr=dp.nr, psi_offsets=self.params.psi_offsets(),
+            n_particles=self.params.n_particles, n_search=self.params.n_search,
+        )
+        config = FilterParams(resample_threshold=self.params.resample_threshold,
+                              reinit_log_likelihood=self.params.reinit_log_likelihood)
+        object.__setattr__(self, "filter", ParticleFilter(vm, make_params(self.model, self.params),
+                                                          config))
+        pca = self.model.pose_pca
+        object.__setattr__(self, "_pose_args", (
+            self.model.pose_gp, jnp.asarray(pca.mean, jnp.float64),
+            jnp.asarray(pca.components, jnp.float64)))
+
+    @property
+    def latent_dim(self) -> int:
+        return self.model.latent_dim
+
+    def initial_aux(self) -> dict:
+        q = self.latent_dim
+        return {"heading": jnp.float32(0.0), "backmap": jnp.zeros((q,), jnp.float32),
+                "variance": jnp.float32(0.0)}
+
+    def init(self, observation: VolumeObservation, key) -> FilterState:
+        """The belief before the first frame, drawn around the back-mapping of ``observation``
+        (searching the whole circle for the heading)."""
+        return self.filter.init_from_observation(observation, key, aux=self.initial_aux())
+
+    def init_blank(self) -> FilterState:
+        """A belief to start from when the first frame has nobody in it: particles at the mean
+        training latent point; the first valid frame re-initialises (its best particle is far
+        from everything)."""
+        X = np.asarray(self.model.gpdm.latent)
+        particles = np.repeat(X.mean(axis=0, keepdims=True), self.params.n_particles, axis=0)
+        return self.filter.init(particles, aux=self.initial_aux())
+
+    def step(self, state: FilterState, observation: VolumeObservation, valid, key
+             ) -> tuple[FilterState, FrameEstimate]:
+        """One frame, one jitted call: filter step and pose regression."""
+        valid = valid if isinstance(valid, jax.Array) else np.asarray(bool(valid))
+        return _tracker_step(self.filter, self._pose_args, state, observation, valid, key)
+
+    def run(self, observations: VolumeObservation, valid, key, state: FilterState | None = None
+            ) -> tuple[FilterState, FrameEstimate]:
+        """A sequence through ``lax.scan`` (stepping frame by frame with the same key gives the
+        same numbers: the filter folds its frame counter into the key)."""
+        valid = jnp.asarray(valid, bool)
+        if state is None:
+            state = self.initial_state(observations, valid, key)
+        return _tracker_run(self.filter, self._pose_args, state, observations, valid, key)
+
+    def initial_state(self, observations: VolumeObservation, valid, key) -> FilterState:
+        """``init`` on the first valid frame of a sequence (``init_blank`` if it has none)."""
+        valid = np.asarray(valid)
+        if not valid.any():
+            return self.init_blank()
+        first = int(np.argmax(valid))
+        obs = jax.tree.map(lambda a: a[first], observations)
+        return self.init(obs, jax.random.fold_in(key, 2**31 - 1))
+
+    def run_batch(self, observations: VolumeObservation, valid, keys
+                  ) -> tuple[FilterState, FrameEstimate]:
+        """Many sequences ``(n_seq, n_frames, ...)`` in one compiled call (``vmap`` of run)."""
+        valid = np.asarray(valid, bool)
+        states = pf_mod.stack_states([
+            self.initial_state(jax.tree.map(lambda a, b=b: a[b], observations), valid[b], keys[b])
+            for b in range(valid.shape[0])
+        ])
+        return _tracker_run_batch(self.filter, self._pose_args, states, observations,
+                                  jnp.asarray(valid), keys)
+
+    def pose(self, latent) -> jax.Array:
+        """Latent ``(q,)`` -> joint angles ``(40,)`` (jitted)."""
+        return _pose_jit(self._pose_args, jnp.asarray(latent))
+
+
+@jax.jit
+def _pose_jit(args, x):
+    return _pose_from_latent(*args, x)
+
+
+# The filter and the pose arguments are pytrees (arrays traced, the model static), so one
+# compiled program serves every tracker whose arrays have the same shapes.
+def _step_body(pf, pose_args, state, observation, valid, key):
+    state, est = pf_mod._step(pf, state, observation, valid, key)
+    return state, _frame(lambda x: _pose_from_latent(*pose_args, x), est)
+
+
+_tracker_step = jax.jit(_step_body)
+
+
+def _scan(pf, pose_args, state, observations, valid, key):
+    # The filter folds its frame counter into the key, so every frame gets the same key.
+    def body(s, xs):
+        obs, v = xs
+        return _step_body(pf, pose_args, s, obs, v, key)
+
+    return jax.lax.scan(body, state, (observations, valid))
+
+
+_tracker_run = jax.jit(_scan)
+
+
+@jax.jit
+def _tracker_run_batch(pf, pose_args, states, observations, valid, keys):
+    def one(s, o, v, k):
+        return _scan(pf, pose_args, s, o, v, k)
+
+    return jax.vmap(one)(states, observations, valid, keys)
+
+
+# ---------------------------------------------------------------------------------------------
+# A whole capture
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """What :func:`track_capture` returns.
+
+    Attributes
+    ----------
+    estimates : tracker.output.PoseEstimates
+    timings : dict
+        Median milliseconds per frame of each stage (``read``, ``carve``, ``describe``,
+        ``track``) after the first frame, frames per second of each and end to end, and the
+        compile time of the first frame's calls.
+    reinitialised : (n_frames,) bool
+    """
+
+    estimates: PoseEstimates
+    timings: dict
+    reinitialised: np.ndarray
+
+
+def root_positions(model: Model, centroids: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Root (pelvis) positions from hull centroids: ``centroid + Rz(heading) @ offset`` with the
+    mean body-frame offset between root and hull centroid measured on the training data."""
+    off = np.asarray(model.metadata.get("root_offset", [0.0, 0.0, 0.0]), dtype=np.float64)
+    c, s = np.cos(heading), np.sin(heading)
+    world = np.stack([c * off[0] - s * off[1], s * off[0] + c * off[1],
+                      np.full_like(heading, off[2])], axis=-1)
+    return centroids + world
+
+
+def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
+                  progress: bool = True) -> TrackResult:
+    """Track every frame of a capture, live-style (one frame at a time, no look-ahead).
+
+    Parameters
+    ----------
+    tracker : VolumeTracker
+    capture : path or carve.capture.Capture
+    seed : int
+        Seeds the particle filter.
+    box : (6,) float, optional
+        Carving box (default: from the cameras).
+    progress : bool
+        A progress bar with frames per second.
+    """
+    from tqdm import tqdm
+
+    from carve.capture import open_capture
+    from carve.hull import build_tables, carve
+    from descriptor.cylindrical import describe
+
+    cap = capture if hasattr(capture, "iter_frames") else open_capture(capture)
+    meta = tracker.model.metadata.get("descriptor", {})
+    dparams = descriptor_params_of(tracker.model)
+    tables = build_tables(cap.cameras, box=box, voxel=float(meta.get("voxel", 0.02)))
+    max_missing = int(meta.get("max_missing", 0))
+    key = jax.random.key(seed)
+    state = None
+    times: dict[str, list[float]] = {"read": [], "carve": [], "describe": [], "track": []}
+    out: list[FrameEstimate] = []
+    centroids = np.full((cap.n_frames, 3), np.nan)
+    compile_s = 0.0
+    frames = cap.iter_frames()
+    bar = tqdm(total=cap.n_frames, desc="track", unit="frame", disable=not progress)
+    for i in range(cap.n_frames):
+        t0 = time.perf_counter()
+        _, sil = next(frames)
+        t1 = time.perf_counter()
+        grid = carve(sil, tables, max_missing=max_missing)
+        t2 = time.perf_counter()
+        desc = describe(grid, dparams)
+        obs, valid = observation_from_descriptor(desc, dparams.capacity)
+        t3 = time.perf_counter()
+        if state is None:
+            state = tracker.init(obs, key) if valid else tracker.init_blank()
+        state, est = tracker.step(state, obs, valid, key)
+        est = jax.device_get(est)
+        t4 = time.perf_counter()
+        if valid:
+            centroids[i] = desc.centroid
+        out.append(est)
+        for name, a, b in (("read", t0, t1), ("carve", t1, t2), ("describe", t2, t3),
+                           ("track", t3, t4)):
+            times[name].append(b - a)
+        if i == 0:
+            compile_s = t4 - t1
+        bar.update(1)
+        if i % 10 == 0 and i > 0:
+            bar.set_postfix(fps=f"{1.0 / np.median(np.sum([times[k][1:] for k in times], 0)):.0f}")
+    bar.close()
+    stacked = jax.tree.map(lambda *a: np.stack(a), *out)
+    # Frames without a hull take the last known centroid (the person stood there).
+    for i in range(cap.n_frames):
+        if np.isnan(centroids[i, 0]) and i > 0:
+            centroids[i] = centroids[i - 1]
+    centroids = np.where(np.isnan(centroids), 0.0, centroids)
+    heading = np.asarray(stacked.heading, np.float64)
+    estimates = PoseEstimates(
+        angles=np.asarray(stacked.angles, np.float64),
+        heading=heading,
+        root_position=root_positions(tracker.model, centroids, heading),
+        has_estimate=np.asarray(stacked.has_estimate, bool),
+        confidence=np.asarray(stacked.confidence, np.float64),
+        latent=np.asarray(stacked.latent, np.float64),
+    )
+    return TrackResult(estimates=estimates, timings=_timings(times, compile_s),
+                       reinitialised=np.asarray(stacked.reinitialised, bool))
+
+
+def _timings(times: dict[str, list[float]], compile_s: float) -> dict[str, Any]:
+    out: dict[str, Any] = {"compile_s": compile_s, "threads": _threads()}
+    total = None
+    for name, ts in times.items():
+        a = np.asarray(ts[1:] if len(ts) > 1 else ts)
+        out[f"{name}_ms"] = float(np.median(a) * 1e3)
+        out[f"{name}_fps"] = float(1.0 / np.median(a)) if np.median(a) > 0 else float("inf")
+        total = a if total is None else total + a
+    out["end_to_end_fps"] = float(1.0 / np.median(total)) if total is not None else 0.0
+    out["frames"] = len(times["track"])
+    return out
+
+
+def _threads() -> str:
+    import os
+
+    return (f"{os.cpu_count()} cores; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; "
+            f"backend {jax.default_backend()}")

@@ -1,0 +1,182 @@
+"""Training a model from captures (``volpose train``): carve, describe, align, fit.
+
+For every training capture each frame is carved and described, and its descriptor is turned by
+minus the ground-truth heading (the root's yaw) into the body frame, so that the learned latent
+space does not depend on which way the performer faces: the tracker's azimuth search finds the
+heading again. The pose vectors are the 40 evaluated channels (``mocap.pose_vector``); the root's
+heading comes from the azimuth search and its position from the hull, so neither is learned.
+Frames with an empty or degenerate hull split a sequence (the GPDM dynamics never jump over a
+gap). :func:`gpdm_jax.model.fit_model` then fits every learned stage; the model file records the
+descriptor and carving settings, the skeleton and the joint set, so tracking needs nothing else.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["TrainingData", "training_data", "train", "skeleton_of"]
+
+
+@dataclass(frozen=True, slots=True)
+class TrainingData:
+    """One capture prepared for learning.
+
+    Attributes
+    ----------
+    descriptors : (n_frames, D) float64
+        Body-frame descriptors (turned by minus the true heading).
+    poses : (n_frames, 40) float64
+        Evaluated joint angles, radians.
+    valid : (n_frames,) bool
+        Frames with a usable hull.
+    root_offset : (3,) float64
+        Mean root position relative to the hull centroid, in the body frame.
+    skeleton : mocap.Skeleton
+    source : str
+    fps : float
+    """
+
+    descriptors: np.ndarray
+    poses: np.ndarray
+    valid: np.ndarray
+    root_offset: np.ndarray
+    skeleton: object
+    source: str
+    fps: float
+
+    def segments(self) -> list[tuple[int, int]]:
+        """Runs ``[a, b)`` of consecutive valid frames (at least 3 frames each)."""
+        runs, start = [], None
+        for i, v in enumerate(list(self.valid) + [False]):
+            if v and start is None:
+                start = i
+            elif not v and start is not None:
+                if i - start >= 3:
+                    runs.append((start, i))
+                start = None
+        return runs
+
+
+def training_data(capture, *, voxel: float = 0.02, bins: tuple[int, int, int] = (5, 16, 2),
+                  max_missing: int = 0, box=None, progress: bool = True) -> TrainingData:
+    """Carve, describe and align every frame of one capture with ground truth."""
+    from tqdm import tqdm
+
+    import mocap
+    from carve.capture import open_capture
+    from carve.hull import build_tables, carve
+    from descriptor.cylindrical import DescriptorParams, describe, rotate
+    from tracker.tracking import MIN_SURFACE_VOXELS
+
+    cap = capture if hasattr(capture, "iter_frames") else open_capture(capture)
+    truth = cap.ground_truth()
+    if truth is None:
+        raise ValueError(f"{cap.root}: the capture has no ground truth (poses.amc + skeleton.asf "
+                         "or poses.bvh); training needs it")
+    poses = mocap.pose_vector(truth)
+    root, heading, _ = mocap.root_trajectory(truth)
+    params = DescriptorParams(*bins)
+    tables = build_tables(cap.cameras, box=box, voxel=voxel)
+    desc = np.zeros((cap.n_frames, params.n_features))
+    valid = np.zeros(cap.n_frames, bool)
+    offsets = []
+    for i, sil in tqdm(cap.iter_frames(), total=cap.n_frames, desc=f"describe {cap.root.name}",
+                       unit="frame", disable=not progress):
+        d = describe(carve(sil, tables, max_missing=max_missing), params)
+        if d.empty or d.n_surface < MIN_SURFACE_VOXELS:
+            continue
+        valid[i] = True
+        desc[i] = rotate(d, np.array([-heading[i]]))[0]
+        c, s = np.cos(-heading[i]), np.sin(-heading[i])
+        dx, dy, dz = root[i] - d.centroid
+        offsets.append([c * dx - s * dy, s * dx + c * dy, dz])
+    if not valid.any():
+        raise ValueError(f"{cap.root}: no frame has a usable hull; check the silhouettes and the "
+                         "calibration (try `volpose carve --preview`)")
+    return TrainingData(descriptors=desc, poses=poses, valid=valid,
+                        root_offset=np.mean(offsets, axis=0), skeleton=truth.skeleton,
+                        source=str(cap.root), fps=float(cap.fps))
+
+
+def skeleton_text(skeleton) -> str:
+    """The ASF text of a skeleton (stored in the model file)."""
+    import mocap
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "skeleton.asf"
+        mocap.write_asf(skeleton, path)
+        return path.read_text()
+
+
+def skeleton_of(model):
+    """The training subject's skeleton stored in a model file."""
+    import mocap
+
+    text = model.metadata.get("skeleton")
+    if not text:
+        raise ValueError("the model file stores no skeleton; pass --skeleton SKEL.asf")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "skeleton.asf"
+        path.write_text(text)
+        return mocap.read_asf(path)
+
+
+def train(captures: Sequence[str | os.PathLike], *, latent_dim: int = 6, balanced: bool = True,
+          max_iters: int = 300, optimiser: str = "lbfgs", seed: int = 0, voxel: float = 0.02,
+          bins: tuple[int, int, int] = (5, 16, 2), max_missing: int = 0,
+          progress: bool = True):
+    """Fit a :class:`gpdm_jax.model.Model` on one or more captures with ground truth.
+
+    Parameters
+    ----------
+    captures : sequence of paths
+        Capture folders (DESIGN.md section 3) with ground truth.
+    latent_dim, balanced, max_iters, optimiser, seed :
+        GPDM settings (see :func:`gpdm_jax.model.fit_model`).
+    voxel, bins, max_missing :
+        Carving and descriptor settings, recorded in the model.
+    progress : bool
+
+    Returns
+    -------
+    gpdm_jax.model.Model
+    """
+    import mocap
+    from gpdm_jax.model import fit_model
+
+    if not captures:
+        raise ValueError("give at least one training capture")
+    data = [training_data(c, voxel=voxel, bins=bins, max_missing=max_missing,
+                          progress=progress) for c in captures]
+    descriptors, poses = [], []
+    for d in data:
+        for a, b in d.segments():
+            descriptors.append(d.descriptors[a:b])
+            poses.append(d.poses[a:b])
+    if not descriptors:
+        raise ValueError("no run of 3 or more usable frames in the training captures")
+    nz, na, nr = bins
+    from descriptor.cylindrical import DescriptorParams
+
+    dp = DescriptorParams(nz, na, nr)
+    metadata = {
+        "descriptor": {"nz": nz, "na": na, "nr": nr, "r_max": dp.r_max,
+                       "radius_edges": None if dp.radius_edges is None else list(dp.radius_edges),
+                       "voxel": voxel, "max_missing": max_missing},
+        "skeleton": skeleton_text(data[0].skeleton),
+        "skeleton_name": str(data[0].skeleton.name),
+        "joints": list(mocap.EVALUATED_JOINTS),
+        "pose_channels": list(mocap.POSE_CHANNELS),
+        "root_offset": [float(v) for v in np.mean([d.root_offset for d in data], axis=0)],
+        "fps": float(data[0].fps),
+        "training": {"captures": [d.source for d in data]},
+    }
+    return fit_model(descriptors, poses, latent_dim=latent_dim, balanced=balanced,
+                     max_iters=max_iters, optimiser=optimiser, seed=seed, metadata=metadata,
+                     progress=progress)

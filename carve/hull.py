@@ -107,6 +107,10 @@ class CarvingParams:
         about 0.3 m^3 of 8 cm cells and 2.3 m^3 of 32 cm cells at 2 cm voxels).
     z_range : (float, float)
         Heights of the default box (DESIGN.md section 4).
+    max_growth : int
+        When a frame overflows the capacities, double them (one recompilation, then the fast
+        path again) up to this many times before falling back to dense carving with a
+        :class:`CapacityWarning` (default 3: up to 8x).
     """
 
     min_views: int = 2
@@ -115,9 +119,11 @@ class CarvingParams:
     top_cells: int = 4096
     capacity: tuple[float, ...] = (0.5, 4.0, 16.0)
     z_range: tuple[float, float] = (0.0, 2.2)
+    max_growth: int = 3
 
     def __post_init__(self) -> None:
         checks = [
+            (int(self.max_growth) >= 0, "max_growth must be >= 0"),
             (int(self.min_views) >= 1, "min_views must be >= 1"),
             (int(self.block) >= 2, "block must be >= 2"),
             (int(self.tile) >= 4 and int(self.tile) % 4 == 0,
@@ -156,11 +162,13 @@ class CarvingTables:
     spec: GridSpec
     image_shape: tuple[int, int]
     params: CarvingParams
-    caps: tuple[int, ...]
+    caps: tuple[int, ...]  # grown in place (at most params.max_growth doublings) on overflow
     pix: object
     valid: object
     gidx: object
     rects: tuple
+    max_caps: tuple[int, ...] = ()
+    growth: int = 0
 
     @property
     def n_views(self) -> int:
@@ -316,6 +324,7 @@ def build_tables(
     shapes = pyramid_shapes(n_views, height, stride, tile)
     rects = []
     caps = []
+    max_caps = []
     cell_volume = voxel**3
     for level in range(1, n_levels + 1):
         n_cells = n_vox // n_children**level
@@ -333,6 +342,7 @@ def build_tables(
         cell_volume *= n_children
         volume = params.capacity[min(level - 1, len(params.capacity) - 1)]
         caps.append(int(min(n_cells, max(_MIN_CAP, math.ceil(volume / cell_volume)))))
+        max_caps.append(int(n_cells))
 
     return CarvingTables(
         cameras=cams,
@@ -344,6 +354,7 @@ def build_tables(
         valid=jnp.asarray(valid),
         gidx=jnp.asarray(gidx),
         rects=tuple(jnp.asarray(r) for r in rects),
+        max_caps=tuple(max_caps),
     )
 
 
@@ -493,9 +504,20 @@ def _carve(silhouettes, tables: CarvingTables, max_missing: int):
     n_frames, n_grid = sils.shape[0], tables.spec.n_voxels
     if n_frames == 0:
         return np.zeros((0, *tables.spec.shape), dtype=bool), []
-    indices, overflow = carve_indices(device_silhouettes(sils), tables, max_missing=k)
-    indices = np.asarray(indices)
+    device = device_silhouettes(sils)
+    indices, overflow = carve_indices(device, tables, max_missing=k)
     overflow = np.asarray(overflow)
+    # A hull bigger than the capacities: grow them (the tables remember it, so only the first
+    # such frame pays a recompilation), then fall back to dense carving if still too small.
+    while overflow.any() and tables.growth < tables.params.max_growth:
+        grown = tuple(min(m, 2 * c) for c, m in zip(tables.caps, tables.max_caps, strict=True))
+        if grown == tables.caps:
+            break
+        object.__setattr__(tables, "caps", grown)
+        object.__setattr__(tables, "growth", tables.growth + 1)
+        indices, overflow = carve_indices(device, tables, max_missing=k)
+        overflow = np.asarray(overflow)
+    indices = np.asarray(indices)
     # Scatter on the host: a lazily zeroed array plus a few thousand writes per frame is
     # cheaper than shipping a dense grid back from the device.
     flat = np.zeros(n_frames * n_grid + 1, dtype=bool)

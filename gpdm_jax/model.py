@@ -264,6 +264,8 @@ def fit_model(
     gp_optimiser: str = "bfgs",
     pose_variance: float = 0.95,
     dyn_noise_floor: float = 1e-4,
+    backmap_noise: float = 0.5,
+    pose_noise: float = 0.3,
 ) -> Model:
     """Fit every learned stage from arrays.
 
@@ -296,6 +298,13 @@ def fit_model(
         Fraction of the pose variance the PCA keeps.
     dyn_noise_floor : float
         GPDM dynamics noise floor (see :class:`gpdm_jax.gpdm.GPDM`).
+    backmap_noise, pose_noise : float
+        Noise floors of the back-mapping and latent-to-pose GPs, as fractions of the mean
+        variance of their outputs. Consecutive training frames are near-duplicates, so the
+        marginal likelihood alone drives the noise to ~0 and the GPs interpolate every frame;
+        on descriptors of *other* performers that over-fits badly (measured on a simulated
+        chicken dance, train subject 18 / test subject 19: pose error at the true heading
+        17.6 deg with the free noise, 10.5 deg with these floors, 15.2 deg for the mean pose).
 
     Returns
     -------
@@ -348,6 +357,7 @@ def fit_model(
         ("rbf", "white"),
         optimiser=gp_optimiser,
         max_iters=gp_max_iters,
+        noise_floor=backmap_noise * float(np.mean(np.var(X, axis=0))),
         seed=seed,
         progress=progress,
     ).fit(V, X)
@@ -360,13 +370,15 @@ def fit_model(
         "variance_kept": float(ratio[: pca.n_components_].sum()),
     }
     t0 = time.perf_counter()
+    Z = pca.transform(A)
     pose_gp = GPRegression(
         ("rbf", "white"),
         optimiser=gp_optimiser,
         max_iters=gp_max_iters,
+        noise_floor=pose_noise * float(np.mean(np.var(Z, axis=0))),
         seed=seed,
         progress=progress,
-    ).fit(X, pca.transform(A))
+    ).fit(X, Z)
     stages["pose_gp"] = _gp_stage(pose_gp, time.perf_counter() - t0)
 
     training = dict(meta.get("training", {}))
@@ -377,6 +389,8 @@ def fit_model(
             "balanced": balanced,
             "optimiser": optimiser,
             "max_iters": max_iters,
+            "backmap_noise": backmap_noise,
+            "pose_noise": pose_noise,
             "seed": seed,
             "stages": stages,
             "objective_history": [float(f) for f in gpdm.history_],

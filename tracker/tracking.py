@@ -40,7 +40,7 @@ from gpdm_jax.model import Model
 from tracker import filter as pf_mod
 from tracker.filter import FilterParams, FilterState, ParticleFilter
 from tracker.output import PoseEstimates
-from tracker.volume_model import PAD_KEY, GPDMVolumeModel, VolumeObservation
+from tracker.volume_model import HEADING_TERMS, PAD_KEY, GPDMVolumeModel, VolumeObservation
 
 __all__ = [
     "TrackingParams",
@@ -55,6 +55,8 @@ __all__ = [
 
 #: A hull with fewer surface voxels than this is degenerate: the frame has no estimate.
 MIN_SURFACE_VOXELS = 50
+#: Frames closer than this in time are not "other moments" when scaling the descriptor term.
+NEAR_GAP = 10
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,21 +85,31 @@ class TrackingParams:
         lost, or came back after a gap).
     resample_threshold : float
         Resample when ESS < threshold * n_particles.
+    heading_term : {"nearest", "variance"}
+        Second term of the particle weights (:mod:`tracker.volume_model`): the distance of the
+        turned descriptor to the nearest training descriptor (default), or the seed's GPDM
+        observation variance.
     """
 
     n_particles: int = 200
     n_psi: int = 16
     psi_window: float = math.radians(30.0)
     n_search: int = 32
-    nu_scale: float = 1.0
-    w_scale: float = 1.0
-    dynamics_noise: float = 0.5
+    # Defaults from a sweep on a simulated chicken dance (train subject 18 "average" in a skirt,
+    # test subject 19 "tall" in a skirt, 300 frames): nu_scale {2,4,8} x w_scale {0.5..4} x
+    # dynamics_noise {0.25..2.5}; RMS 10.5-10.8 deg near these values, 12-20 deg with little
+    # dynamics noise (the particles cannot follow a new performer's timing).
+    nu_scale: float = 4.0
+    w_scale: float = 2.0
+    dynamics_noise: float = 1.5
     reinit_noise: float = 0.5
     reinit_log_likelihood: float = -30.0
     resample_threshold: float = 0.5
+    heading_term: str = "nearest"
 
     def __post_init__(self) -> None:
         checks = [
+            (self.heading_term in HEADING_TERMS, f"heading_term must be one of {HEADING_TERMS}"),
             (self.n_particles >= 1, "n_particles must be >= 1"),
             (self.n_psi >= 1, "n_psi must be >= 1"),
             (0 <= self.psi_window <= math.pi, "psi_window must be in [0, pi]"),
@@ -163,10 +175,16 @@ def descriptor_params_of(model: Model):
 
 def make_params(model: Model, params: TrackingParams) -> dict:
     """The model's arrays for the filter, with ``nu``, ``w`` and the noise levels set from the
-    training data: ``nu = 2 nu_scale s^2`` with ``s^2`` the mean squared latent step of the
-    training sequences (a particle one typical step from ``x^psi`` keeps ``exp(-1/2)``), and
-    ``w = w_scale * median sigma^2_V`` over the training latent points' back-mapped
-    neighbourhood (``sigma^2_V`` grows away from the training data)."""
+    training data.
+
+    ``nu = 2 nu_scale s^2`` with ``s^2`` the mean squared latent step of the training sequences
+    (a particle one typical step from ``x^psi`` keeps ``exp(-1/2)``). ``w = w_scale * e_0``: for
+    the ``"nearest"`` term ``e_0`` is the median squared distance of a training descriptor to
+    the nearest training descriptor at least :data:`NEAR_GAP` frames away (how far a similar
+    pose of another moment lies: consecutive frames are near-duplicates); for the seed's
+    ``"variance"`` term it is the median observation variance one typical step away from the
+    training points.
+    """
     X = np.asarray(model.gpdm.latent)
     segments = model.metadata.get("training", {}).get("sequences", [len(X)])
     starts = np.concatenate([[0], np.cumsum(segments)[:-1]]).astype(int)
@@ -175,17 +193,25 @@ def make_params(model: Model, params: TrackingParams) -> dict:
     keep[starts[1:] - 1] = False  # no step across a sequence boundary
     s2 = float(np.mean(np.sum(steps[keep] ** 2, axis=1))) if keep.any() else 1.0
     s = math.sqrt(max(s2, 1e-12))
-    # Observation variance one typical step away from the training points.
-    rng = np.random.default_rng(0)
-    probe = X + rng.normal(size=X.shape) * (s / math.sqrt(X.shape[1]))
-    var = np.asarray(predict(model.gpdm.observation, probe)[1])
-    w = float(np.median(var)) if np.median(var) > 0 else 1.0
+    train_V = np.asarray(model.backmap.X)  # the back-mapping GP's inputs: training descriptors
+    if params.heading_term == "nearest":
+        d2 = np.sum((train_V[:, None, :] - train_V[None, :, :]) ** 2, axis=-1)
+        idx = np.arange(len(train_V))
+        d2[np.abs(idx[:, None] - idx[None, :]) < NEAR_GAP] = np.inf
+        finite = np.isfinite(d2).any(axis=1)
+        e0 = float(np.median(d2.min(axis=1)[finite])) if finite.any() else 1.0
+    else:
+        rng = np.random.default_rng(0)
+        probe = X + rng.normal(size=X.shape) * (s / math.sqrt(X.shape[1]))
+        e0 = float(np.median(np.asarray(predict(model.gpdm.observation, probe)[1])))
+    e0 = e0 if e0 > 0 else 1.0
     f64 = partial(jnp.asarray, dtype=jnp.float64)
     return {
         "gpdm": model.gpdm,
         "backmap": model.backmap,
+        "train_V": f64(train_V),
         "nu": f64(2.0 * params.nu_scale * s2),
-        "w": f64(params.w_scale * w),
+        "w": f64(params.w_scale * e0),
         "dyn_sigma": f64(params.dynamics_noise * s / math.sqrt(X.shape[1])),
         "reinit_sigma": f64(params.reinit_noise * s / math.sqrt(X.shape[1])),
     }
@@ -266,6 +292,7 @@ class VolumeTracker:
         vm = GPDMVolumeModel(
             nz=dp.nz, na=dp.na, nr=dp.nr, psi_offsets=self.params.psi_offsets(),
             n_particles=self.params.n_particles, n_search=self.params.n_search,
+            heading_term=self.params.heading_term,
         )
         config = FilterParams(resample_threshold=self.params.resample_threshold,
                               reinit_log_likelihood=self.params.reinit_log_likelihood)

@@ -90,10 +90,21 @@ def test_coarse_to_fine_equals_dense(rig, global_random_seed, max_missing):
 def test_overflow_falls_back_to_dense_with_a_warning(rig, global_random_seed):
     cams, _ = rig
     tight = build_tables(cams, box=BOX, voxel=VOXEL,
-                         params=CarvingParams(top_cells=64, capacity=(1e-4,)))
+                         params=CarvingParams(top_cells=64, capacity=(1e-4,), max_growth=0))
     sils = _scene(np.random.default_rng(global_random_seed), cams)
     with pytest.warns(CapacityWarning, match="capacity"):
         grid = carve(sils, tight)
+    np.testing.assert_array_equal(grid.occupancy, carve_reference(sils, cams, BOX, VOXEL))
+
+
+def test_overflow_grows_the_capacity_and_stays_exact(rig, global_random_seed):
+    cams, _ = rig
+    tables = build_tables(cams, box=BOX, voxel=VOXEL,
+                          params=CarvingParams(top_cells=64, capacity=(1e-4,), max_growth=8))
+    before = tables.caps
+    sils = _scene(np.random.default_rng(global_random_seed), cams)
+    grid = carve(sils, tables)  # no CapacityWarning: filterwarnings = error would raise it
+    assert tables.growth >= 1 and all(a >= b for a, b in zip(tables.caps, before, strict=True))
     np.testing.assert_array_equal(grid.occupancy, carve_reference(sils, cams, BOX, VOXEL))
 
 

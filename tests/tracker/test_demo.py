@@ -1,0 +1,116 @@
+"""The demo (tracker/demo.py): the end-to-end test of issue 5 on a small simulated capture.
+
+Simulate a training capture and a test capture of another subject preset in other clothes,
+train, track, evaluate: tracking must be clearly better than predicting the mean training pose
+for every frame (at most 60% of its RMS joint-angle error), and the report, the figures and
+every per-subject file must be written. Sizes are reduced (images, voxels, frames, iterations)
+to fit the test budget.
+
+The test subject dances motion the model was trained on (frames 60:90 of the training take
+18_15, inside its 48:108), so the bar measures the tracker, not the data: on the demo's own
+cross-performer windows even an oracle that picks the nearest training pose for every frame
+only reaches 0.8 of the mean-pose error (``nearest_training_pose_rms``; 0.56 and 0.83 on the
+full chicken and salsa protocol), so a 60% bar there would be unreachable by construction.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tracker.demo import CHICKEN, QUICK, Dance, DemoSettings, mean_pose, run_demo
+from tracker.figures import strip_frames
+
+#: The issue's bar: tracking RMS at most this fraction of the mean-pose baseline's.
+MAX_RATIO = 0.6
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+TINY = replace(
+    QUICK,
+    dances=(Dance("chicken", "18_15.amc", (48, 108), "average", "skirt",
+                  "18_15.amc", (60, 90), (("tall", "kimono"),)),),
+    width=320, height=240, voxel=0.035, max_iters=40, n_particles=100, strip_count=3,
+)
+
+
+@pytest.mark.slow
+def test_demo_end_to_end(tmp_path, global_random_seed):
+    out = tmp_path / "demo"
+    result = run_demo(out, seed=global_random_seed, progress=False, settings=TINY)
+
+    (r,) = result.results
+    assert (r.dance, r.subject, r.clothing, r.n_frames) == ("chicken", "tall", "kimono", 30)
+    assert r.n_estimated == 30
+    ev, base = r.evaluation, r.baseline
+    assert math.isfinite(ev.rms_deg) and base.rms_deg > 0
+
+    # Files of the subject: estimate, per-frame JSON, metrics; the model and captures.
+    sub = out / "chicken" / "tall"
+    assert (sub / "estimate.bvh").read_text().startswith("HIERARCHY")
+    frames = json.loads((sub / "frames.json").read_text())
+    assert frames["n_frames"] == 30 and len(frames["frames"]) == 30
+    metrics = json.loads((sub / "metrics.json").read_text())
+    assert metrics["rms_deg"] == pytest.approx(ev.rms_deg)
+    assert (out / "chicken" / "model.npz").is_file()
+    assert (sub / "capture" / "calibration.json").is_file()
+
+    # The report: table with both numbers, stage times, machine, every figure.
+    report = (out / "report.md").read_text()
+    assert result.report == out / "report.md"
+    assert "Partial run" not in report
+    assert f"{ev.rms_deg:.2f}" in report and f"{base.rms_deg:.2f}" in report
+    assert "7.3" in report and "8.8" in report and "data differ" in report
+    assert "| **total** |" in report and "backend" in report
+    names = {p.name for p in result.figures}
+    assert names == {"latent_chicken.png", "skeletons_chicken.png",
+                     "per_joint_chicken_tall.png"}
+    for p in result.figures:
+        assert p.read_bytes()[:8] == PNG_MAGIC
+        assert f"(figures/{p.name})" in report
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["complete"] is True
+    assert doc["results"][0]["ratio_to_baseline"] == pytest.approx(r.ratio)
+    # No temporary files left behind by the atomic writes.
+    assert not [p for p in out.rglob(".*.tmp*")]
+
+    # Last, so that a tracker still being tuned fails here with every file check done.
+    assert ev.rms_deg <= MAX_RATIO * base.rms_deg, (
+        f"tracking RMS {ev.rms_deg:.2f} deg is {r.ratio:.2f} of the mean-pose baseline's "
+        f"{base.rms_deg:.2f} deg (want <= {MAX_RATIO}); heading error {ev.heading_deg:.1f} deg")
+
+
+def test_mean_pose_is_circular():
+    a = np.deg2rad(np.array([[179.0, 10.0], [-179.0, 30.0]]))
+    m = np.rad2deg(mean_pose(a))
+    assert abs(abs(m[0]) - 180.0) < 1e-9  # not 0: the mean of 179 and -179 is 180
+    assert m[1] == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="n_frames"):
+        mean_pose(np.zeros((0, 40)))
+
+
+def test_strip_frames_spread_over_estimated_frames():
+    has = np.array([False, True, True, False, True, True, True, False])
+    assert strip_frames(has, 3).tolist() == [1, 4, 6]
+    assert strip_frames(has, 10).tolist() == [1, 2, 4, 5, 6]
+    assert strip_frames(np.zeros(4, bool), 3).size == 0
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="test subjects must differ"):
+        replace(CHICKEN, tests=(("tall", "skirt"), ("tall", "kimono")))
+    with pytest.raises(ValueError, match="at least one dance"):
+        DemoSettings(dances=())
+
+
+def test_cli_demo_rejects_a_file_as_out(tmp_path, capsys):
+    from tracker.cli import main
+
+    target = tmp_path / "not-a-folder"
+    target.write_text("x")
+    assert main(["demo", "--out", str(target), "--quick"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("volpose demo: error:") and "not-a-folder" in err

@@ -5,7 +5,6 @@ The notebooks read ``VOLPOSE_QUICK=1`` to use tiny sizes; they must be stored wi
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest

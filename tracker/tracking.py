@@ -40,7 +40,13 @@ from gpdm_jax.model import Model
 from tracker import filter as pf_mod
 from tracker.filter import FilterParams, FilterState, ParticleFilter
 from tracker.output import PoseEstimates
-from tracker.volume_model import HEADING_TERMS, PAD_KEY, GPDMVolumeModel, VolumeObservation
+from tracker.volume_model import (
+    HEADING_SEARCHES,
+    HEADING_TERMS,
+    PAD_KEY,
+    GPDMVolumeModel,
+    VolumeObservation,
+)
 
 __all__ = [
     "TrackingParams",
@@ -67,12 +73,23 @@ class TrackingParams:
     ----------
     n_particles : int
         Particles in the latent space (default 200).
+    heading_search : {"window", "particles"}
+        ``"window"`` (default): the seed's search, ``n_psi`` candidates within ``psi_window``
+        of the previous heading, max over them (eq. 4). ``"particles"``: every particle
+        carries its own heading; the descriptor is turned to the ``n_search`` headings of a
+        whole-circle grid once per frame and each particle reads the cell of its heading, so a
+        front-back ambiguity keeps particles on both sides until the dynamics settle it. On
+        the demo's captures it did not resolve the front-back flips either (see the notes), so
+        it is not the default.
     n_psi : int
-        Azimuth candidates per frame around the previous heading (default 16).
+        ``"window"`` only: azimuth candidates per frame (default 16).
     psi_window : float
-        Half-width (radians) of the candidate window (default 30 degrees).
+        ``"window"`` only: half-width (radians) of the candidate window (default 30 degrees).
     n_search : int
-        Candidates over the whole circle when (re-)initialising (default 32).
+        Headings of the whole-circle grid: the per-particle lookup, and (re-)initialisation
+        (default 32: 11.25 degrees).
+    heading_noise : float
+        ``"particles"`` only: random walk of each particle's heading, radians per frame.
     nu_scale, w_scale : float
         The widths ``nu`` and ``w`` of the particle weights, in units measured on the training
         data (see :func:`make_params`).
@@ -95,6 +112,8 @@ class TrackingParams:
     n_psi: int = 16
     psi_window: float = math.radians(30.0)
     n_search: int = 32
+    heading_search: str = "window"
+    heading_noise: float = math.radians(8.0)
     # Defaults from a sweep on a simulated chicken dance (train subject 18 "average" in a skirt,
     # test subject 19 "tall" in a skirt, 300 frames): nu_scale {2,4,8} x w_scale {0.5..4} x
     # dynamics_noise {0.25..2.5}; RMS 10.5-10.8 deg near these values, 12-20 deg with little
@@ -110,6 +129,9 @@ class TrackingParams:
     def __post_init__(self) -> None:
         checks = [
             (self.heading_term in HEADING_TERMS, f"heading_term must be one of {HEADING_TERMS}"),
+            (self.heading_search in HEADING_SEARCHES,
+             f"heading_search must be one of {HEADING_SEARCHES}"),
+            (self.heading_noise >= 0, "heading_noise must be >= 0"),
             (self.n_particles >= 1, "n_particles must be >= 1"),
             (self.n_psi >= 1, "n_psi must be >= 1"),
             (0 <= self.psi_window <= math.pi, "psi_window must be in [0, pi]"),
@@ -214,6 +236,7 @@ def make_params(model: Model, params: TrackingParams) -> dict:
         "w": f64(params.w_scale * e0),
         "dyn_sigma": f64(params.dynamics_noise * s / math.sqrt(X.shape[1])),
         "reinit_sigma": f64(params.reinit_noise * s / math.sqrt(X.shape[1])),
+        "psi_sigma": f64(params.heading_noise),
     }
 
 
@@ -259,11 +282,12 @@ def _pose_from_latent(pose_gp, mean, components, x):
     return jnp.arctan2(f[c:], f[:c])
 
 
-def _frame(pose, est: pf_mod.Estimate) -> FrameEstimate:
+def _frame(pose, q: int, est: pf_mod.Estimate) -> FrameEstimate:
     f32 = jnp.float32
+    latent = est.mean[:q]  # a per-particle heading, if any, is the last column
     return FrameEstimate(
-        angles=pose(est.mean).astype(f32),
-        latent=est.mean.astype(f32),
+        angles=pose(latent).astype(f32),
+        latent=latent.astype(f32),
         heading=est.aux["heading"].astype(f32),
         has_estimate=est.has_estimate,
         confidence=jnp.where(est.has_estimate, jnp.exp(est.max_log_likelihood), 0.0).astype(f32),
@@ -292,7 +316,7 @@ class VolumeTracker:
         vm = GPDMVolumeModel(
             nz=dp.nz, na=dp.na, nr=dp.nr, psi_offsets=self.params.psi_offsets(),
             n_particles=self.params.n_particles, n_search=self.params.n_search,
-            heading_term=self.params.heading_term,
+            heading_term=self.params.heading_term, heading_search=self.params.heading_search,
         )
         config = FilterParams(resample_threshold=self.params.resample_threshold,
                               reinit_log_likelihood=self.params.reinit_log_likelihood)
@@ -323,6 +347,8 @@ class VolumeTracker:
         from everything)."""
         X = np.asarray(self.model.gpdm.latent)
         particles = np.repeat(X.mean(axis=0, keepdims=True), self.params.n_particles, axis=0)
+        if self.params.heading_search == "particles":
+            particles = np.concatenate([particles, np.zeros((len(particles), 1))], axis=1)
         return self.filter.init(particles, aux=self.initial_aux())
 
     def step(self, state: FilterState, observation: VolumeObservation, valid, key
@@ -374,7 +400,8 @@ def _pose_jit(args, x):
 # compiled program serves every tracker whose arrays have the same shapes.
 def _step_body(pf, pose_args, state, observation, valid, key):
     state, est = pf_mod._step(pf, state, observation, valid, key)
-    return state, _frame(lambda x: _pose_from_latent(*pose_args, x), est)
+    q = pose_args[0].X.shape[1]  # static: the pose GP's input dimension
+    return state, _frame(lambda x: _pose_from_latent(*pose_args, x), q, est)
 
 
 _tracker_step = jax.jit(_step_body)

@@ -40,9 +40,11 @@ import jax.numpy as jnp
 from descriptor import _kernels as dk
 from gpdm_jax.gp import predict
 
-__all__ = ["VolumeObservation", "GPDMVolumeModel", "PAD_KEY", "HEADING_TERMS"]
+__all__ = ["VolumeObservation", "GPDMVolumeModel", "PAD_KEY", "HEADING_TERMS",
+           "HEADING_SEARCHES"]
 
 HEADING_TERMS = ("nearest", "variance")
+HEADING_SEARCHES = ("particles", "window")
 
 
 class VolumeObservation(NamedTuple):
@@ -94,11 +96,23 @@ class GPDMVolumeModel:
     n_particles: int
     n_search: int = 32
     heading_term: str = "nearest"
+    heading_search: str = "window"
 
     def __post_init__(self) -> None:
         if self.heading_term not in HEADING_TERMS:
             raise ValueError(f"heading_term must be one of {HEADING_TERMS}, got "
                              f"{self.heading_term!r}")
+        if self.heading_search not in HEADING_SEARCHES:
+            raise ValueError(f"heading_search must be one of {HEADING_SEARCHES}, got "
+                             f"{self.heading_search!r}")
+
+    @property
+    def per_particle(self) -> bool:
+        return self.heading_search == "particles"
+
+    def grid(self, dtype=jnp.float32) -> jax.Array:
+        """The ``n_search`` headings of the whole-circle grid, radians in [0, 2 pi)."""
+        return jnp.arange(self.n_search, dtype=dtype) * (2 * jnp.pi / self.n_search)
 
     # -- pieces ---------------------------------------------------------------------------------
 
@@ -124,11 +138,20 @@ class GPDMVolumeModel:
     # -- the TrackingModel protocol -----------------------------------------------------------
 
     def propagate(self, params, particles, key):
-        mean = predict(params["gpdm"].dynamics, particles)[0].astype(particles.dtype)
-        noise = jax.random.normal(key, particles.shape, particles.dtype)
-        return mean + params["dyn_sigma"].astype(particles.dtype) * noise
+        k_x, k_psi = jax.random.split(key)
+        x = particles[:, :-1] if self.per_particle else particles
+        mean = predict(params["gpdm"].dynamics, x)[0].astype(particles.dtype)
+        x = mean + params["dyn_sigma"].astype(particles.dtype) * jax.random.normal(
+            k_x, x.shape, particles.dtype)
+        if not self.per_particle:
+            return x
+        psi = particles[:, -1] + params["psi_sigma"].astype(particles.dtype) * jax.random.normal(
+            k_psi, particles[:, -1].shape, particles.dtype)
+        return jnp.concatenate([x, _wrap(psi)[:, None]], axis=1)
 
     def log_likelihood(self, params, particles, observation, aux):
+        if self.per_particle:
+            return self._ll_particles(params, particles, observation, aux)
         psis = aux["heading"] + jnp.asarray(self.psi_offsets, aux["heading"].dtype)
         x_psi, e = self.candidates(params, observation, psis)
         x_psi = x_psi.astype(particles.dtype)
@@ -144,19 +167,55 @@ class GPDMVolumeModel:
         }
         return jnp.max(ll, axis=1), new_aux
 
+    def _ll_particles(self, params, particles, observation, aux):
+        # Every particle carries its own heading: the descriptor is turned to each of the
+        # grid's headings once per frame, and each particle reads the grid cell of its heading.
+        # Both front and back stay represented until the dynamics tell them apart.
+        grid = self.grid(particles.dtype)
+        x_grid, e_grid = self.candidates(params, observation, grid)
+        x, psi = particles[:, :-1], particles[:, -1]
+        step = 2 * jnp.pi / self.n_search
+        cell = jnp.mod(jnp.round(psi / step).astype(jnp.int32), self.n_search)
+        d2 = jnp.sum((x - x_grid[cell].astype(x.dtype)) ** 2, axis=-1)
+        ll = (-d2 / params["nu"] - e_grid[cell] / params["w"]).astype(particles.dtype)
+        # Heading: circular mean of the particles near the best one, weighted by likelihood.
+        best = jnp.argmax(ll)
+        near = jnp.abs(_wrap(psi - psi[best])) < jnp.pi / 2
+        wts = jnp.where(near, jnp.exp(ll - ll[best]), 0.0)
+        heading = jnp.arctan2(jnp.sum(wts * jnp.sin(psi)), jnp.sum(wts * jnp.cos(psi)))
+        new_aux = {
+            "heading": heading.astype(aux["heading"].dtype),
+            "backmap": x_grid[cell[best]].astype(aux["backmap"].dtype),
+            "variance": e_grid[cell[best]].astype(aux["variance"].dtype),
+        }
+        return ll, new_aux
+
     def reinit(self, params, observation, aux, key):
         n = self.n_particles
-        psis = jnp.arange(self.n_search, dtype=aux["heading"].dtype) * (
-            2 * jnp.pi / self.n_search)
+        psis = self.grid(aux["heading"].dtype)
         x_psi, e = self.candidates(params, observation, psis)
-        best = jnp.argmin(e)
-        centre = x_psi[best].astype(aux["backmap"].dtype)
-        noise = jax.random.normal(key, (n, centre.shape[0]), centre.dtype)
-        particles = centre[None, :] + params["reinit_sigma"].astype(centre.dtype) * noise
+        k_cell, k_x, k_jit = jax.random.split(key, 3)
+        if self.per_particle:
+            # Headings drawn in proportion to exp(-e / w): every plausible turn (typically the
+            # true one and its front-back mirror) gets particles.
+            cells = jax.random.categorical(k_cell, -e / params["w"], shape=(n,))
+            best = jnp.argmin(e)
+            jitter = (jax.random.uniform(k_jit, (n,), aux["heading"].dtype) - 0.5) * (
+                2 * jnp.pi / self.n_search)
+        else:
+            best = jnp.argmin(e)
+            cells = jnp.full((n,), best)
+            jitter = jnp.zeros((n,), aux["heading"].dtype)
+        centre = x_psi[cells].astype(aux["backmap"].dtype)
+        noise = jax.random.normal(k_x, centre.shape, centre.dtype)
+        particles = centre + params["reinit_sigma"].astype(centre.dtype) * noise
+        if self.per_particle:
+            particles = jnp.concatenate(
+                [particles, _wrap(psis[cells] + jitter).astype(particles.dtype)[:, None]], axis=1)
         new_aux = dict(aux)
         new_aux.update(
-            heading=psis[best].astype(aux["heading"].dtype),
-            backmap=centre,
+            heading=_wrap(psis[best]).astype(aux["heading"].dtype),
+            backmap=x_psi[best].astype(aux["backmap"].dtype),
             variance=e[best].astype(aux["variance"].dtype),
         )
         return particles, new_aux

@@ -1,0 +1,196 @@
+"""VolumeTracker (tracker/tracking.py): live steps, scan, vmap, gaps, heading, and the value of
+the dynamics, on the toy performer of tests/tracker/test_volume_model.py (one cached fit).
+
+Every test sequence is ``T`` frames of one capacity, so one compiled ``run`` serves them all.
+The toy's true pose is known at any phase, so errors are measured against it (RMS over the 40
+channels, radians), and the test frames fall between the training frames (half a frame off).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from descriptor.cylindrical import describe
+from tests.tracker.test_volume_model import (
+    DPARAMS,
+    PERIOD,
+    angle_error,
+    toy_body,
+    toy_descriptor,
+    toy_model,
+    toy_observations,
+    toy_pose,
+    toy_tracker,
+)
+from tracker.tracking import observation_from_descriptor, stack_observations
+
+T = 40
+
+
+def phases(start: float = 0.5, n: int = T) -> np.ndarray:
+    return 2 * np.pi * (start + np.arange(n)) / PERIOD
+
+
+def pose_rms(angles, phase) -> np.ndarray:
+    """Per frame RMS joint-angle error (radians) against the toy's true pose."""
+    d = np.angle(np.exp(1j * (np.asarray(angles, np.float64) - toy_pose(phase))))
+    return np.sqrt(np.mean(d**2, axis=-1))
+
+
+@pytest.fixture(scope="module")
+def turning():
+    """The toy turning at 3 degrees per frame from 0.4 rad."""
+    ph = phases()
+    psi = 0.4 + np.radians(3.0) * np.arange(T)
+    obs, valid = toy_observations(ph, psi)
+    return ph, psi, obs, valid
+
+
+def test_run_equals_steps(turning):
+    tracker = toy_tracker()
+    ph, psi, obs, valid = turning
+    key = jax.random.key(11)
+    _, ran = tracker.run(obs, valid, key)
+    state = tracker.initial_state(obs, valid, key)
+    stepped = []
+    for t in range(T):
+        state, est = tracker.step(state, jax.tree.map(lambda a, t=t: a[t], obs), valid[t], key)
+        stepped.append(est)
+    stepped = jax.tree.map(lambda *a: np.stack(a), *stepped)
+    for name in ("angles", "latent", "heading", "confidence", "ess"):
+        np.testing.assert_allclose(np.asarray(getattr(ran, name)), getattr(stepped, name),
+                                   rtol=1e-5, atol=1e-5, err_msg=name)
+    for name in ("has_estimate", "reinitialised"):
+        np.testing.assert_array_equal(np.asarray(getattr(ran, name)), getattr(stepped, name))
+    assert ran.angles.shape == (T, 40) and np.all(np.asarray(ran.has_estimate))
+
+
+def test_run_batch_equals_each_alone(turning):
+    tracker = toy_tracker()
+    ph, psi, obs_a, valid_a = turning
+    obs_b, valid_b = toy_observations(phases(7.5), -1.0 - np.radians(2.0) * np.arange(T))
+    valid_b = valid_b.copy()
+    valid_b[:3] = False  # starts with nobody in the box
+    keys = jnp.stack([jax.random.key(1), jax.random.key(2)])
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), obs_a, obs_b)
+    _, batch = tracker.run_batch(both, np.stack([valid_a, valid_b]), keys)
+    for b, (obs, valid) in enumerate(((obs_a, valid_a), (obs_b, valid_b))):
+        _, alone = tracker.run(obs, valid, keys[b])
+        for name in ("angles", "latent", "heading", "confidence"):
+            np.testing.assert_allclose(np.asarray(getattr(batch, name))[b],
+                                       np.asarray(getattr(alone, name)), rtol=1e-5, atol=1e-5,
+                                       err_msg=f"sequence {b}: {name}")
+        np.testing.assert_array_equal(np.asarray(batch.has_estimate)[b],
+                                      np.asarray(alone.has_estimate))
+    np.testing.assert_array_equal(np.asarray(batch.has_estimate)[1, :3], False)
+
+
+def test_heading_follows_a_turning_volume(turning, global_random_seed):
+    """Volumes turned by a known, changing angle: the tracked heading is that angle, and the
+    pose is far better than the mean pose."""
+    ph, psi, obs, valid = turning
+    _, est = toy_tracker().run(obs, valid, jax.random.key(global_random_seed))
+    err = np.degrees(angle_error(est.heading, psi))
+    # Candidates are 4 degrees apart; the first frame searches 16 headings 22.5 apart. Measured:
+    # median 7-11 degrees (the estimate lags the turn by a few candidates); near one phase of
+    # the toy (frames ~28-34) single frames reach 28-36 degrees.
+    assert np.median(err) < 15 and np.percentile(err, 90) < 25 and np.max(err) < 45, (
+        np.round(err))
+    rms = pose_rms(est.angles, ph)
+    mean_pose = pose_rms(np.zeros(40), ph)  # the toy's mean pose is 0
+    assert np.mean(rms) < 0.5 * np.mean(mean_pose), (np.mean(rms), np.mean(mean_pose))
+
+
+def _gap_sequence(jump_phase: float, jump_psi: float):
+    """Frames 14-21 have nobody (an empty hull, then frames flagged invalid); the person comes
+    back ``jump_phase`` further on and turned by ``jump_psi``."""
+    ph = phases()
+    ph[GAP.stop:] += jump_phase
+    psi = np.where(np.arange(T) < GAP.stop, 0.3, 0.3 + jump_psi)
+    frames = []
+    for t in range(T):
+        d = (describe(np.zeros((0, 3)), DPARAMS) if t == GAP.start
+             else toy_descriptor(ph[t], psi[t]))
+        frames.append(observation_from_descriptor(d))
+    obs = stack_observations([o for o, _ in frames])
+    valid = np.array([v for _, v in frames])
+    assert not valid[GAP.start] and valid.sum() == T - 1
+    valid[GAP] = False
+    return ph, psi, obs, valid
+
+
+GAP = slice(14, 22)
+
+
+def test_blank_frames_mid_sequence(global_random_seed):
+    """The person keeps dancing through an 8-frame gap: every frame has an output, the gap is
+    flagged, nothing is NaN, and the error after the gap returns to its level before."""
+    ph, psi, obs, valid = _gap_sequence(0.0, 0.0)
+    _, est = toy_tracker().run(obs, valid, jax.random.key(global_random_seed))
+
+    assert est.angles.shape == (T, 40)
+    np.testing.assert_array_equal(np.asarray(est.has_estimate), valid)
+    for name in ("angles", "latent", "heading", "confidence", "ess"):
+        assert np.all(np.isfinite(np.asarray(getattr(est, name)))), name
+    assert np.all(np.asarray(est.confidence)[GAP] == 0)
+    rms = pose_rms(est.angles, ph)
+    # The particles drift during the gap and the dynamics pull them back within ~10 frames
+    # (measured): the last 8 frames are back at the level before the gap.
+    before, after = rms[4:GAP.start], rms[-8:]
+    assert np.mean(after) < 1.5 * np.mean(before) + 0.05, (np.round(before, 2), np.round(after, 2))
+    heading_after = np.degrees(angle_error(est.heading, psi))[-8:]
+    assert np.median(heading_after) < 20, np.round(heading_after)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "eq. (4) cannot tell that the person came back turned: x^psi of a wrong turn still lands "
+    "next to the particles and sigma^2_V is flat, so the confidence stays at its tracking level, "
+    "reinit never fires and the heading stays wrong (measured: 100-165 degrees off)"))
+def test_reinit_when_the_person_comes_back_turned(global_random_seed):
+    ph, psi, obs, valid = _gap_sequence(np.pi, 2.0)
+    _, est = toy_tracker().run(obs, valid, jax.random.key(global_random_seed))
+    assert np.asarray(est.reinitialised)[GAP.stop:GAP.stop + 3].any()
+    rms = pose_rms(est.angles, ph)
+    assert np.mean(rms[GAP.stop + 3:]) < 1.5 * np.mean(rms[4:GAP.start]) + 0.05
+    assert np.median(np.degrees(angle_error(est.heading, psi))[GAP.stop + 3:]) < 15
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "measured on this toy: the filter's pose error is mostly 5-20% above per-frame back-mapping "
+    "with its own heading search (clean 0.16 vs 0.13, jitter 0.25 vs 0.22, clutter 0.22 vs "
+    "0.18 rad); it wins for some seeds (2 of 0-4)"))
+def test_filter_beats_per_frame_backmapping(global_random_seed):
+    """Noisy volumes (a third of the points replaced by clutter in the body's box): the
+    filter's pose error is below that of back-mapping each frame on its own (no dynamics),
+    with the heading found per frame by the same reconstruction search as ``reinit``."""
+    from descriptor.cylindrical import rotate
+    from gpdm_jax.gp import predict
+
+    rng = np.random.default_rng(global_random_seed)
+    ph = phases()
+    psi = np.full(T, -0.6)
+    model = toy_model()
+    descs = []
+    for p, s in zip(ph, psi, strict=True):
+        pts = toy_body(p, s)
+        k = len(pts) // 3
+        idx = rng.choice(len(pts), k, replace=False)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pts[idx] = lo + (hi - lo) * rng.random((k, 3))
+        descs.append(describe(pts, DPARAMS))
+    obs = stack_observations([observation_from_descriptor(d)[0] for d in descs])
+    _, est = toy_tracker().run(obs, np.ones(T, bool), jax.random.key(global_random_seed))
+
+    cands = np.arange(64) * (2 * np.pi / 64)
+    alone = []
+    for d in descs:
+        R = rotate(d, -cands)
+        x = np.asarray(predict(model.backmap, R)[0])
+        mu = np.asarray(predict(model.gpdm.observation, x)[0])
+        alone.append(x[np.argmin(np.sum((mu - R) ** 2, axis=1))])
+    base = np.mean(pose_rms(model.latent_to_pose(np.stack(alone)), ph))
+    filt = np.mean(pose_rms(est.angles, ph))
+    assert filt < base, (filt, base)

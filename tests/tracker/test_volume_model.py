@@ -1,0 +1,227 @@
+"""The GPDM tracking model (tracker/volume_model.py) on a tiny learned model.
+
+The model is fitted (``gpdm_jax.model.fit_model``, few iterations) on a toy performer: a point
+cloud (torso, two arms, two legs and a belly that breaks the front/back symmetry) whose limbs
+move with one phase, so the descriptor is a one-to-one function of the phase and the true pose
+(40 channels, smooth in the phase) is known for every frame. Each piece is checked against a
+plain numpy computation of the same formula: the rotated descriptors against
+:func:`descriptor.rotate`, the weights against eq. (4) evaluated with the model's own GPs one
+candidate at a time, ``make_params`` against the latent steps it is defined by, and
+``reinit``'s heading against the turn the volume was given. ``toy_model`` is cached so that the
+tracking tests (tests/tracker/test_tracking.py) reuse the same fit.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from descriptor.cylindrical import DescriptorParams, describe, rotate
+from gpdm_jax.gp import predict
+from tracker.tracking import (
+    MIN_SURFACE_VOXELS,
+    TrackingParams,
+    VolumeTracker,
+    make_params,
+    observation_from_descriptor,
+    stack_observations,
+)
+from tracker.volume_model import PAD_KEY, VolumeObservation
+
+#: Frames per cycle of the toy's motion; the training take is two cycles.
+PERIOD = 30
+N_TRAIN = 60
+DPARAMS = DescriptorParams(5, 16, 2, capacity=8192)
+#: Settings small enough for the test budget; the window search around the previous heading
+#: (the references below work out that computation). The weight widths are pinned to values
+#: that suit this toy's latent space (the defaults were tuned on simulated dances, whose
+#: latent steps and descriptor distances differ).
+PARAMS = TrackingParams(n_particles=64, n_psi=16, n_search=16, heading_search="window",
+                        nu_scale=1.0, w_scale=1.0, dynamics_noise=0.5)
+
+_U = np.random.default_rng(0)
+_U_TORSO, _U_ARMS, _U_LEGS, _U_BELLY = (_U.random((1600, 2)), _U.random((2, 500)),
+                                        _U.random((2, 500)), _U.random((600, 3)))
+
+
+def toy_body(phase: float, psi: float = 0.0, *, noise: float = 0.0,
+             rng: np.random.Generator | None = None) -> np.ndarray:
+    """(n, 3) surface points of the toy performer at ``phase``, turned by ``psi`` about +z.
+
+    ``noise`` jitters every point (metres) with ``rng``.
+    """
+    th = 2 * np.pi * _U_TORSO[:, 0]
+    parts = [np.stack([0.15 * np.cos(th), 0.15 * np.sin(th), 0.9 + 0.6 * _U_TORSO[:, 1]], 1)]
+    # Arm 0 swings forward and back, arm 1 lifts sideways, the legs swing out of phase: the
+    # shape differs at every phase (no two phases give the same descriptor).
+    limbs = ((1.0, 0.9 * np.sin(phase), 0.5 * np.sin(phase + 1.0)),
+             (-1.0, 0.7 + 0.6 * np.cos(phase), 0.4 * np.cos(phase)))
+    for side, (sgn, arm, leg) in enumerate(limbs):
+        s = 0.6 * _U_ARMS[side]
+        forward = s * np.sin(arm) if side == 0 else np.zeros_like(s)
+        sideways = np.zeros_like(s) if side == 0 else sgn * s * np.sin(arm)
+        parts.append(np.stack([forward, 0.22 * sgn + sideways, 1.45 - s * np.cos(arm)], 1))
+        s = 0.9 * _U_LEGS[side]
+        parts.append(np.stack([s * np.sin(leg), np.full_like(s, 0.1 * sgn),
+                               0.9 - s * np.cos(leg)], 1))
+    parts.append(np.stack([0.18 + 0.15 * _U_BELLY[:, 0], -0.1 + 0.2 * _U_BELLY[:, 1],
+                           1.0 + 0.3 * _U_BELLY[:, 2]], 1))
+    p = np.concatenate(parts)
+    if noise > 0:
+        p = p + rng.normal(scale=noise, size=p.shape)
+    c, s = math.cos(psi), math.sin(psi)
+    return p @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T + [1.0, 0.5, 0.0]
+
+
+def toy_pose(phase) -> np.ndarray:
+    """(..., 40) joint angles (radians) of the toy at ``phase``."""
+    k = np.arange(40)
+    return 0.5 * np.sin(np.asarray(phase, np.float64)[..., None] + 0.3 * k) * (1 + 0.02 * k)
+
+
+def toy_descriptor(phase: float, psi: float = 0.0, **kw):
+    return describe(toy_body(phase, psi, **kw), DPARAMS)
+
+
+@functools.lru_cache(maxsize=1)
+def toy_model():
+    """The model fitted on two cycles of the toy facing +x (cached: fitting compiles)."""
+    from gpdm_jax.model import fit_model
+
+    phases = 2 * np.pi * np.arange(N_TRAIN) / PERIOD
+    V = np.stack([toy_descriptor(p).features for p in phases])
+    meta = {"descriptor": {"nz": DPARAMS.nz, "na": DPARAMS.na, "nr": DPARAMS.nr}}
+    return fit_model([V], [toy_pose(phases)], latent_dim=3, max_iters=150, gp_max_iters=150,
+                     seed=0, metadata=meta, progress=False)
+
+
+@functools.lru_cache(maxsize=1)
+def toy_tracker() -> VolumeTracker:
+    return VolumeTracker(toy_model(), PARAMS)
+
+
+def toy_observations(phases, psis, **kw) -> tuple[VolumeObservation, np.ndarray]:
+    """Stacked observations and validity of the toy at ``phases`` turned by ``psis``."""
+    out = [observation_from_descriptor(toy_descriptor(p, s, **kw)) for p, s in zip(phases, psis,
+                                                                                  strict=True)]
+    return stack_observations([o for o, _ in out]), np.array([v for _, v in out])
+
+
+def angle_error(a, b) -> np.ndarray:
+    """|a - b| wrapped into [0, pi]."""
+    return np.abs(np.angle(np.exp(1j * (np.asarray(a, np.float64) - np.asarray(b)))))
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def test_make_params_finite_positive():
+    model = toy_model()
+    p = make_params(model, PARAMS)
+    for name in ("nu", "w", "dyn_sigma", "reinit_sigma"):
+        v = float(p[name])
+        assert math.isfinite(v) and v > 0, (name, v)
+    # nu = 2 * mean squared latent step (one training sequence: no boundary to skip).
+    X = np.asarray(model.gpdm.latent)
+    s2 = np.mean(np.sum(np.diff(X, axis=0) ** 2, axis=1))
+    assert float(p["nu"]) == pytest.approx(2 * PARAMS.nu_scale * s2, rel=1e-9)
+    q = X.shape[1]
+    assert float(p["dyn_sigma"]) == pytest.approx(PARAMS.dynamics_noise * math.sqrt(s2 / q))
+    assert float(p["reinit_sigma"]) == pytest.approx(PARAMS.reinit_noise * math.sqrt(s2 / q))
+
+
+def test_observation_of_descriptor_and_padding():
+    d = toy_descriptor(0.3, 0.7)
+    obs, valid = observation_from_descriptor(d)
+    assert valid and int(obs.n) == d.n_surface and obs.keys.dtype == jnp.int32
+    keys = np.asarray(obs.keys)
+    assert np.all(np.diff(keys.astype(np.int64)) >= 0) and np.all(keys[d.n_surface:] == PAD_KEY)
+    padded, _ = observation_from_descriptor(d, capacity=keys.shape[0] + 100)
+    assert padded.keys.shape == (keys.shape[0] + 100,)
+    vm = toy_tracker().filter.model
+    psis = jnp.asarray([0.0, 0.4, -2.0])
+    np.testing.assert_array_equal(np.asarray(vm.rotated(padded, psis)),
+                                  np.asarray(vm.rotated(obs, psis)))
+    stacked = stack_observations([obs, padded])
+    assert stacked.keys.shape == (2, keys.shape[0] + 100) and stacked.n.shape == (2,)
+    # Nobody in the box, or too few voxels: no estimate.
+    empty, valid_empty = observation_from_descriptor(describe(np.zeros((0, 3)), DPARAMS))
+    assert not valid_empty and int(empty.n) == 0
+    few = describe(toy_body(0.0)[: MIN_SURFACE_VOXELS - 1], DPARAMS)
+    assert not observation_from_descriptor(few)[1]
+
+
+def test_rotated_is_the_descriptor_turned_back():
+    d = toy_descriptor(1.1, 0.5)
+    obs, _ = observation_from_descriptor(d)
+    vm = toy_tracker().filter.model
+    bins = 2 * np.pi / DPARAMS.na
+    whole = np.array([0.0, bins, -3 * bins, 7 * bins])
+    np.testing.assert_array_equal(np.asarray(vm.rotated(obs, jnp.asarray(whole))),
+                                  rotate(d, -whole))
+    # Between bins the device splits the angle in float32: at most a voxel or two per bin move.
+    any_psi = np.array([0.1234, -1.9, 2.5])
+    got = np.asarray(vm.rotated(obs, jnp.asarray(any_psi)))
+    np.testing.assert_allclose(got, rotate(d, -any_psi), atol=2.5 / d.n_surface)
+
+
+@pytest.mark.parametrize("term", ["nearest", "variance"])
+def test_log_likelihood_is_eq4(term):
+    """The weights worked out candidate by candidate with the model's GPs, descriptor.rotate and
+    the training descriptors (``e``: the seed's observation variance, or the squared distance to
+    the nearest training descriptor)."""
+    from dataclasses import replace
+
+    tracker = toy_tracker() if term == PARAMS.heading_term else VolumeTracker(
+        toy_model(), replace(PARAMS, heading_term=term))
+    vm, params = tracker.filter.model, tracker.filter.params
+    model = toy_model()
+    d = toy_descriptor(2.0, 0.3)
+    obs, _ = observation_from_descriptor(d)
+    rng = np.random.default_rng(1)
+    X = np.asarray(model.gpdm.latent)
+    particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
+    aux = {"heading": jnp.float32(0.25), "backmap": jnp.zeros(3, jnp.float32),
+           "variance": jnp.float32(0.0)}
+    ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, aux)
+
+    nu, w = float(params["nu"]), float(params["w"])
+    train_V = np.asarray(model.backmap.X)
+    psis = np.float32(0.25) + np.asarray(vm.psi_offsets, np.float32)
+    ref = np.full((16, len(psis)), np.nan)
+    for j, psi in enumerate(psis):
+        V = rotate(d, [-float(psi)])[0].astype(np.float64)
+        x_psi = model.descriptor_to_latent(V[None])[0][0]
+        if term == "variance":
+            e = float(predict(model.gpdm.observation, x_psi[None])[1][0])
+        else:
+            e = float(np.min(np.sum((train_V - V) ** 2, axis=1)))
+        ref[:, j] = -np.sum((particles - x_psi) ** 2, axis=1) / nu - e / w
+    np.testing.assert_allclose(np.asarray(ll), ref.max(axis=1), rtol=1e-4, atol=1e-4)
+    best = np.argmax(np.log(np.sum(np.exp(ref - ref.max()), axis=0)))
+    assert angle_error(new_aux["heading"], psis[best]) < 1e-5
+
+
+@pytest.mark.parametrize("psi", [0.0, 1.3, -2.4, 3.0])
+def test_reinit_finds_the_heading(psi):
+    """A volume turned by psi: reinit's whole-circle search returns psi (within one step) and
+    draws the particles around the back-mapping of the volume turned back by it."""
+    tracker = toy_tracker()
+    vm, params = tracker.filter.model, tracker.filter.params
+    phase = 0.7 + psi  # between and across training frames
+    obs, _ = observation_from_descriptor(toy_descriptor(phase, psi))
+    particles, aux = vm.reinit(params, obs, tracker.initial_aux(), jax.random.key(3))
+    assert particles.shape == (PARAMS.n_particles, 3)
+    assert angle_error(aux["heading"], psi) <= 2 * np.pi / PARAMS.n_search + 1e-6
+    d = toy_descriptor(phase, psi)
+    centre = toy_model().descriptor_to_latent(rotate(d, [-float(aux["heading"])]))[0][0]
+    np.testing.assert_allclose(np.asarray(aux["backmap"]), centre, rtol=1e-4, atol=1e-4)
+    spread = float(params["reinit_sigma"])
+    np.testing.assert_allclose(np.asarray(particles).mean(axis=0), centre,
+                               atol=4 * spread / math.sqrt(PARAMS.n_particles))
+    assert np.asarray(particles).std(axis=0) == pytest.approx(np.full(3, spread), rel=0.35)

@@ -147,6 +147,19 @@ class Descriptor:
         """(nz, na, nr) view of :attr:`features`."""
         return self.features.reshape(self.params.bins)
 
+    def rotation_data(self) -> tuple[object, object]:
+        """What re-binning needs, as device arrays for use inside other jitted code.
+
+        Returns
+        -------
+        keys : (capacity,) int32
+            Sorted per-voxel keys, padded (see :func:`descriptor._kernels.sorted_keys`).
+        n : () int32
+            Number of real voxels among them. ``descriptor._kernels.rotated_histograms_psi(
+            keys, n, psis, nz=, na=, nr=)`` gives the turned descriptors.
+        """
+        return self._keys, self._n
+
 
 def _capacity(n: int, params: DescriptorParams) -> int:
     return params.capacity if n <= params.capacity else 1 << math.ceil(math.log2(n))

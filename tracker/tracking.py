@@ -253,8 +253,9 @@ def observation_from_descriptor(descriptor, capacity: int | None = None
         more is kept as it is: :func:`stack_observations` pads the others to it).
     """
     # The descriptor's per-frame rotation data: its padded, sorted keys and their count.
-    keys = jnp.asarray(descriptor._keys, jnp.int32)
-    n = jnp.asarray(descriptor._n, jnp.int32)
+    keys, n = descriptor.rotation_data()
+    keys = jnp.asarray(keys, jnp.int32)
+    n = jnp.asarray(n, jnp.int32)
     if capacity is not None and capacity > keys.shape[0]:
         keys = _pad_keys(keys, capacity)
     valid = (not descriptor.empty) and descriptor.n_surface >= MIN_SURFACE_VOXELS

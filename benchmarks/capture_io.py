@@ -22,7 +22,6 @@ tracker's situation for a capture read twice.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -33,6 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from benchmarks._report import write_json
 from carve.calibration import Calibration
 from carve.cameras import look_at
 from carve.capture import CaptureWriter, open_capture
@@ -144,10 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['op']:<12} {r['threads']:>7} {r['ms_per_frame']:>9.2f} "
               f"{r['frames_per_s']:>9.1f} {r['cpu_ms_per_frame']:>13.2f}")
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        path = args.out / "capture_io.json"
-        path.write_text(json.dumps(results, indent=1) + "\n")
-        print(f"wrote {path}")
+        print(f"wrote {write_json(args.out, 'capture_io.json', results)}")
     return 0
 
 

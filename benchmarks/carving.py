@@ -15,13 +15,14 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks._report import write_json
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -136,8 +137,7 @@ def main(argv=None) -> int:
                  args.ref_frames)
     print(table(report))
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "carving.json").write_text(json.dumps(report, indent=2))
+        print(f"wrote {write_json(args.out, 'carving.json', report)}")
     return 0
 
 

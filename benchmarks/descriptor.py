@@ -20,11 +20,12 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks._report import write_json
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -118,8 +119,7 @@ def main(argv=None) -> int:
     report = run(args.frames, args.repeats)
     print(table(report))
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "descriptor.json").write_text(json.dumps(report, indent=2))
+        print(f"wrote {write_json(args.out, 'descriptor.json', report)}")
     return 0
 
 

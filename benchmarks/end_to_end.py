@@ -25,13 +25,14 @@ Run by hand (never in the tests)::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
 import tempfile
 import time
 from pathlib import Path
+
+from benchmarks._report import write_json
 
 TARGET_FPS = 100.0
 
@@ -149,20 +150,6 @@ def _table(r: dict) -> str:
     return "\n".join(lines)
 
 
-def _write_json(out: Path, result: dict) -> Path:
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "end_to_end.json"
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".end_to_end.", suffix=".json.tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(result, f, indent=2)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.end_to_end",
                                  description=__doc__.split("\n")[0])
@@ -184,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.iters, args.particles, args.seed, Path(tmp))
     print(_table(r))
     if args.out is not None:
-        print(f"wrote {_write_json(args.out, r)}")
+        print(f"wrote {write_json(args.out, 'end_to_end.json', r)}")
     return 0
 
 

@@ -33,16 +33,16 @@ one thread (set before JAX is imported).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks._report import write_json
 
 N_LATENT = 6
 DESCRIPTOR_SHAPE = (5, 16, 2)  # (nz, na, nr): the azimuth axis is axis 1
@@ -346,20 +346,6 @@ def _table(r: dict) -> str:
     return "\n".join(lines)
 
 
-def _write_json(out: Path, result: dict) -> Path:
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "filter.json"
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".filter.", suffix=".json.tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(result, f, indent=2)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.filter", description=__doc__.split(
         "\n")[0])
@@ -382,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     result = run(args.particles, args.frames, args.sequences, args.numpy_frames, args.seed)
     print(_table(result))
     if args.out is not None:
-        print(f"wrote {_write_json(args.out, result)}")
+        print(f"wrote {write_json(args.out, 'filter.json', result)}")
     return 0
 
 

@@ -23,6 +23,8 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks._report import write_json
+
 THREAD_SETTINGS = {
     "default": None,
     "single-thread": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
@@ -262,9 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     r = run(args)
     print(table(r))
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "gpdm.json").write_text(json.dumps(r, indent=2))
-        print(f"wrote {args.out / 'gpdm.json'}")
+        print(f"wrote {write_json(args.out, 'gpdm.json', r)}")
     return 0
 
 

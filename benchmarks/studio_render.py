@@ -26,7 +26,6 @@ load average and thread settings.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -38,6 +37,7 @@ import cv2
 import numpy as np
 
 import mocap
+from benchmarks._report import write_json
 from studio.body import get_subject
 from studio.clothing import dressed_solids
 from studio.render import render_silhouettes
@@ -147,10 +147,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{s['frames_per_s']:.1f} frames/s ({s['cpu_ms_per_frame']:.1f} CPU ms/frame; "
               f"{s['note']})")
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        path = args.out / "studio_render.json"
-        path.write_text(json.dumps(results, indent=1) + "\n")
-        print(f"wrote {path}")
+        print(f"wrote {write_json(args.out, 'studio_render.json', results)}")
     return 0
 
 

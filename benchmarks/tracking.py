@@ -30,17 +30,17 @@ load average, XLA flags (default: XLA's own multi-threading) and device.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks._report import write_json
 
 N_TRAIN = 350
 SINGLE_THREAD_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -376,20 +376,6 @@ def _table(r: dict) -> str:
     return "\n".join(lines)
 
 
-def _write_json(out: Path, result: dict, name: str = "tracking.json") -> Path:
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / name
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".tracking.", suffix=".json.tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(result, f, indent=2)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.tracking",
                                  description=__doc__.split("\n")[0])
@@ -418,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
     print(_table(r))
     if args.out is not None:
         name = "tracking_single_thread.json" if args.single_thread else "tracking.json"
-        print(f"wrote {_write_json(args.out, r, name)}")
+        print(f"wrote {write_json(args.out, name, r)}")
     return 0
 
 

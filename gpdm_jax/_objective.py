@@ -157,6 +157,14 @@ def neg_log_posterior(*a, **kw) -> jax.Array:
     return sum(v for k, v in terms.items() if k != "w")
 
 
+def objective_args(y: dict, args: dict, log_w) -> tuple:
+    """The positional arguments of :func:`gpdm_terms` for trainable ``y`` and fixed ``args``."""
+    obs = {**args["fixed_obs"], **y["obs"]}
+    return (y["X"], obs, y["dyn"], log_w, args["Y"], args["in_idx"], args["out_idx"],
+            args["start_idx"], args["beta"], args["M"], args["kappa2"],
+            args["obs_noise_floor"], args["dyn_noise_floor"], args["jitter"])
+
+
 def fit_objective(y: dict, args: dict):
     """Objective for :func:`gpdm_jax._optim.minimise`: trainable ``y`` merged with fixed ``args``.
 
@@ -164,23 +172,7 @@ def fit_objective(y: dict, args: dict):
     observation hyperparameters held fixed (Wang's REMOVE_REDUNDANT_SCALE fixes the RBF
     variance, which the scales w make redundant).
     """
-    obs = {**args["fixed_obs"], **y["obs"]}
-    f = neg_log_posterior(
-        y["X"],
-        obs,
-        y["dyn"],
-        y.get("log_w"),
-        args["Y"],
-        args["in_idx"],
-        args["out_idx"],
-        args["start_idx"],
-        args["beta"],
-        args["M"],
-        args["kappa2"],
-        args["obs_noise_floor"],
-        args["dyn_noise_floor"],
-        args["jitter"],
-    )
+    f = neg_log_posterior(*objective_args(y, args, y.get("log_w")))
     return f, None
 
 

@@ -336,7 +336,7 @@ class GPDM:
         y0 = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype=jnp.float64), y0)
         if self.w == "joint":
             # Start w at its closed-form optimum for the initial X and theta.
-            t = _objective.gpdm_terms_jit(*self._unpack(y0, args, log_w=None))
+            t = _objective.gpdm_terms_jit(*_objective.objective_args(y0, args, None))
             y0["log_w"] = jnp.log(t["w"])
 
         res = _optim.minimise(
@@ -349,7 +349,7 @@ class GPDM:
             desc="GPDM",
         )
         y = res.y
-        terms = _objective.gpdm_terms_jit(*self._unpack(y, args, log_w=y.get("log_w")))
+        terms = _objective.gpdm_terms_jit(*_objective.objective_args(y, args, y.get("log_w")))
         self.latent_ = np.asarray(y["X"])
         self.obs_params_ = {k: float(v) for k, v in {**args["fixed_obs"], **y["obs"]}.items()}
         self.dyn_params_ = {k: float(v) for k, v in y["dyn"].items()}
@@ -362,26 +362,6 @@ class GPDM:
         self.compile_s_, self.run_s_ = res.compile_s, res.run_s
         self._Y = Y
         return self
-
-    @staticmethod
-    def _unpack(y: dict, args: dict, log_w):
-        obs = {**args["fixed_obs"], **y["obs"]}
-        return (
-            y["X"],
-            obs,
-            y["dyn"],
-            log_w,
-            args["Y"],
-            args["in_idx"],
-            args["out_idx"],
-            args["start_idx"],
-            args["beta"],
-            args["M"],
-            args["kappa2"],
-            args["obs_noise_floor"],
-            args["dyn_noise_floor"],
-            args["jitter"],
-        )
 
     def posterior(self) -> GPDMPosterior:
         """Frozen posterior (Cholesky factors, alpha) of both GPs at the fitted parameters."""

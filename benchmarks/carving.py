@@ -52,6 +52,7 @@ def run(voxels=(0.02, 0.01), repeats: int = 20, n_scenes: int = 4, ref_frames: i
     from carve.hull import build_tables, carve_batch, carve_indices, device_silhouettes
     from tests.reference.carve_ref import camera_ring, carve_reference
 
+    machine = _machine()  # load average before the run
     cameras = camera_ring(8)
     t = time.perf_counter()
     sils = scenes(cameras, n_scenes)
@@ -94,23 +95,29 @@ def run(voxels=(0.02, 0.01), repeats: int = 20, n_scenes: int = 4, ref_frames: i
             row["reference_ms_per_frame"] / row["e2e_ms_per_frame_batch8"])
         results.append(row)
         del tables
-    return {"suite": "carving", "machine": _machine(), "render_s": render_s,
-            "repeats": repeats, "results": results}
+    return {"suite": "carving", "machine": machine, "render_s": render_s,
+            "repeats": repeats, "results": results, "load_average_end": list(os.getloadavg())}
 
 
 def _machine() -> dict:
     import jax
 
+    flags = os.environ.get("XLA_FLAGS", "")
+    one_thread = "intra_op_parallelism_threads=1" in flags
     return {"platform": platform.platform(), "cpu_count": os.cpu_count(),
             "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
-            "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "threads": "XLA default intra-op thread pool (all cores); numpy reference single "
-                       "process, BLAS default"}
+            "xla_flags": flags,
+            "threads": ("XLA one intra-op thread (XLA_FLAGS)" if one_thread else
+                        "XLA default intra-op thread pool (all cores)")
+                       + "; numpy reference single process, BLAS default",
+            "load_average_1_5_15": list(os.getloadavg())}
 
 
 def table(report: dict) -> str:
-    lines = [f"carving, 8 views 1024x768, {report['machine']['devices']}, "
-             f"{report['machine']['cpu_count']} CPU cores (medians of {report['repeats']})",
+    m = report["machine"]
+    lines = [f"carving, 8 views 1024x768, {m['devices']}, {m['cpu_count']} CPU cores "
+             f"(medians of {report['repeats']}); {m['threads']}; load average at start "
+             f"{m['load_average_1_5_15'][0]:.1f}, at end {report['load_average_end'][0]:.1f}",
              f"{'voxel':>6} {'grid':>14} {'tables':>9} {'build':>7} {'compile':>8} "
              f"{'kernel b1':>10} {'kernel b8':>10} {'e2e b8':>8} {'numpy ref':>10} "
              f"{'ratio':>7} {'exact':>6}"]

@@ -1,14 +1,17 @@
 """GPDM learning benchmark: fit time at the seed's size, a plain-gradient-descent baseline of equal
-budget, prediction cost, and XLA CPU threading for small dense GP algebra.
+budget, GPy's GPLVM as the peer, prediction cost, and XLA CPU threading for small dense GP algebra.
 
     .venv/bin/python -m benchmarks.gpdm --out bench_out/       # table on stdout + gpdm.json
 
 Sizes (defaults): N = 350 frames (two synthetic sequences of 175), D = 160 features, d = 6, the
 seed's setting. Data: :func:`gpdm_jax.synthetic.simulate` (a limit cycle through a random tanh
-map plus noise). Compile time is reported apart from run time. The thread comparison runs each
-XLA_FLAGS setting in a fresh subprocess (XLA reads the flags once, at backend start-up) and times
-the GPDM objective + gradient and an N x N Cholesky solve with D right-hand sides. Peer: GPy's
-GPLVM, when importable (it is not installed in this environment, so the row says "skipped").
+map plus noise). Every fit runs in a fresh subprocess per thread setting (XLA reads XLA_FLAGS
+once, at backend start-up; the LAPACK calls read OPENBLAS_NUM_THREADS when loaded), so compile
+time is that of a cold process and is reported apart from run time. The headline setting is
+single-threaded: on this shared 2-core machine it was 10-20x faster than the default under load
+(see the threads rows). Peer: GPy's GPLVM (no dynamics) with scipy's L-BFGS-B at the same
+evaluation budgets, under the same thread setting, when GPy is importable (a bench-only extra);
+otherwise its row says "skipped".
 """
 
 from __future__ import annotations
@@ -25,10 +28,76 @@ from pathlib import Path
 
 from benchmarks._report import write_json
 
+# Each setting runs in a fresh subprocess: XLA reads XLA_FLAGS once, at backend start-up, and the
+# LAPACK custom calls (Cholesky, triangular solves) run in scipy's OpenBLAS, which reads
+# OPENBLAS_NUM_THREADS at load time.
 THREAD_SETTINGS = {
-    "default": None,
-    "single-thread": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+    "single-thread": {
+        "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false",
+        "OPENBLAS_NUM_THREADS": "1",
+    },
+    "default": {},
 }
+THREAD_VARS = ("XLA_FLAGS", "OPENBLAS_NUM_THREADS")
+
+
+def _env(setting: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
+    return env | THREAD_SETTINGS[setting]
+
+
+def _in_subprocess(call: str, setting: str) -> dict:
+    """``benchmarks.gpdm.<call>`` in a fresh interpreter under a thread setting; its JSON."""
+    fn = call.split("(")[0]
+    code = f"import json; from benchmarks.gpdm import {fn}; print(json.dumps({call}))"
+    res = subprocess.run(
+        [sys.executable, "-c", code],
+        env=_env(setting),
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    if res.returncode != 0:
+        raise RuntimeError(f"{fn} failed under {setting}: {res.stderr.strip()[-2000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def _data(n: int, D: int, seed: int):
+    import numpy as np
+
+    from gpdm_jax.synthetic import simulate
+
+    data = simulate(np.random.default_rng(seed), n_sequences=2, n_frames=n // 2, n_features=D)
+    return np.concatenate(data.descriptors), [0, n // 2]
+
+
+def _fit_probe(n: int, D: int, d: int, seed: int, runs: list) -> dict:
+    """Run in a subprocess: GPDM fits ``[(optimiser, budget), ...]`` (compile reused)."""
+    import gpdm_jax  # noqa: F401
+    from gpdm_jax import GPDM
+
+    Y, segments = _data(n, D, seed)
+    out = {}
+    for opt, budget in runs:
+        t0, c0 = time.perf_counter(), time.process_time()
+        m = GPDM(d, balanced=True, optimiser=opt, max_iters=budget, progress=False, seed=seed)
+        m.fit(Y, segments)
+        out[f"{opt}-{budget}"] = {
+            "optimiser": opt,
+            "budget": budget,
+            "wall_s": time.perf_counter() - t0,
+            # CPU seconds of this process (all threads) for the whole fit, compile included:
+            # far less sensitive than wall time to other users' load on the shared cores.
+            "cpu_s": time.process_time() - c0,
+            "compile_s": m.compile_s_,
+            "run_s": m.run_s_,
+            "iterations": m.n_iter_,
+            "evaluations": m.n_evals_,
+            "converged": m.converged_,
+            "objective_start": float(m.history_[0]),
+            "objective": m.neg_log_posterior_,
+        }
+    return out
 
 
 def _thread_probe(n: int, D: int, d: int, repeats: int) -> dict:
@@ -98,30 +167,57 @@ def _thread_probe(n: int, D: int, d: int, repeats: int) -> dict:
     }
 
 
-def thread_comparison(n: int, D: int, d: int, repeats: int) -> dict:
-    out = {}
-    for name, flags in THREAD_SETTINGS.items():
-        env = dict(os.environ)
-        env.pop("XLA_FLAGS", None)
-        if flags:
-            env["XLA_FLAGS"] = flags
-        code = (
-            "import json, sys; from benchmarks.gpdm import _thread_probe; "
-            f"print(json.dumps(_thread_probe({n}, {D}, {d}, {repeats})))"
-        )
-        res = subprocess.run(
-            [sys.executable, "-c", code],
-            env=env,
-            capture_output=True,
-            text=True,
-            cwd=Path(__file__).resolve().parents[1],
-            check=True,
-        )
-        out[name] = {
-            "XLA_FLAGS": flags or "(unset)",
-            **json.loads(res.stdout.strip().splitlines()[-1]),
+def _gpy_probe(n: int, D: int, d: int, seed: int, budgets: list[int]) -> dict:
+    """Run in a subprocess: GPy's GPLVM (RBF + white, PCA init) fitted with L-BFGS-B.
+
+    The same synthetic data as the GPDM fit; ``max_iters`` is scipy's ``maxfun`` (and
+    ``maxiter``), i.e. an evaluation budget like ours. GPy has no dynamics term, so only times
+    and evaluation counts compare, not objectives.
+    """
+    import warnings
+
+    import GPy
+    import numpy as np
+
+    Y, _ = _data(n, D, seed)
+    Y = Y - Y.mean(axis=0)
+    out = {"version": GPy.__version__, "numpy": np.__version__}
+    for budget in budgets:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            m = GPy.models.GPLVM(Y, d, init="PCA", kernel=GPy.kern.RBF(d) + GPy.kern.White(d))
+            f0 = float(m.objective_function())
+            t0 = time.perf_counter()
+            m.optimize("lbfgsb", max_iters=budget, messages=False)
+            run_s = time.perf_counter() - t0
+        opt = m.optimization_runs[-1]
+        out[str(budget)] = {
+            "run_s": run_s,
+            "evaluations": int(opt.funct_eval),
+            "status": str(opt.status),
+            "objective_start": f0,
+            "objective": float(m.objective_function()),
         }
     return out
+
+
+def gpy_peer(n: int, D: int, d: int, seed: int, budgets: list[int], setting: str) -> dict:
+    """GPy's GPLVM in a subprocess under a thread setting, or why it was skipped."""
+    if importlib.util.find_spec("GPy") is None:
+        return {
+            "skipped": "GPy is not installed (bench-only extra, pip install GPy; the issue "
+            "quotes 23.6 s for its GPLVM, 1000 L-BFGS evaluations, on this machine)"
+        }
+    try:
+        res = _in_subprocess(f"_gpy_probe({n}, {D}, {d}, {seed}, {budgets!r})", setting)
+    except RuntimeError as e:
+        return {"skipped": f"GPy failed: {str(e).splitlines()[-1]}"}
+    return {"threads": setting, **THREAD_SETTINGS[setting], **res}
+
+
+def thread_comparison(n: int, D: int, d: int, repeats: int) -> dict:
+    call = f"_thread_probe({n}, {D}, {d}, {repeats})"
+    return {name: {**env, **_in_subprocess(call, name)} for name, env in THREAD_SETTINGS.items()}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -130,17 +226,8 @@ def run(args: argparse.Namespace) -> dict:
 
     import gpdm_jax  # noqa: F401
     from gpdm_jax import GPDM, GPRegression, predict, predict_observation
-    from gpdm_jax.synthetic import simulate
 
-    n_seq = 2
-    data = simulate(
-        np.random.default_rng(args.seed),
-        n_sequences=n_seq,
-        n_frames=args.n // n_seq,
-        n_features=args.D,
-    )
-    Y = np.concatenate(data.descriptors)
-    segments = [0, args.n // n_seq]
+    Y, segments = _data(args.n, args.D, args.seed)
     results: dict = {
         "machine": {
             "cpu_count": os.cpu_count(),
@@ -148,42 +235,60 @@ def run(args: argparse.Namespace) -> dict:
             "jax": jax.__version__,
             "device": str(jax.devices()[0]),
             "XLA_FLAGS": os.environ.get("XLA_FLAGS", "(unset)"),
+            "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "(unset)"),
             # other users' load on the same cores inflates every timing: recorded to judge them
             "loadavg_start": os.getloadavg(),
         },
         "sizes": {"N": Y.shape[0], "D": Y.shape[1], "d": args.latent, "max_iters": args.max_iters},
     }
+    budgets = sorted({args.max_iters, args.long_iters})
+    # L-BFGS at both budgets (the long one matches the peer's quoted figure) and the plain
+    # gradient-descent baseline at the main budget; one subprocess per thread setting, so each
+    # compiles once and the compile time is that of a fresh process.
+    runs = [("lbfgs", b) for b in budgets] + [("gd", args.max_iters)]
     fits = {}
-    for opt in ("lbfgs", "gd"):
-        t0 = time.perf_counter()
-        m = GPDM(
-            args.latent,
-            balanced=True,
-            optimiser=opt,
-            max_iters=args.max_iters,
-            progress=False,
-            seed=args.seed,
-        ).fit(Y, segments)
-        fits[opt] = {
-            "wall_s": time.perf_counter() - t0,
-            "compile_s": m.compile_s_,
-            "run_s": m.run_s_,
-            "iterations": m.n_iter_,
-            "evaluations": m.n_evals_,
-            "converged": m.converged_,
-            "objective_start": float(m.history_[0]),
-            "objective": m.neg_log_posterior_,
+    for setting in args.fit_threads:
+        fits[setting] = {
+            "threads": THREAD_SETTINGS[setting],
+            **_in_subprocess(
+                f"_fit_probe({args.n}, {args.D}, {args.latent}, {args.seed}, {runs!r})", setting
+            ),
         }
-        if opt == "lbfgs":
-            model = m
+        fits[setting]["loadavg_after"] = os.getloadavg()
     results["fit"] = fits
-    results["peer"] = {
-        "GPy": "skipped: GPy is not installed here (bench-only extra; the issue quotes 23.6 s for "
-        "its GPLVM, 1000 L-BFGS evaluations, on this machine)"
-        if importlib.util.find_spec("GPy") is None
-        else "installed but not wired in this version"
+    best = fits[args.fit_threads[0]]
+    main_fit = best[f"lbfgs-{args.max_iters}"]
+    results["targets"] = {
+        "threads": args.fit_threads[0],
+        "total_s": main_fit["compile_s"] + main_fit["run_s"],
+        "under_10_s": main_fit["compile_s"] + main_fit["run_s"] < 10.0,
+        "lbfgs_beats_gd_same_budget": main_fit["objective"]
+        <= best[f"gd-{args.max_iters}"]["objective"],
     }
 
+    peer = (
+        gpy_peer(args.n, args.D, args.latent, args.seed, budgets, args.fit_threads[0])
+        if not args.no_peer
+        else {"skipped": "--no-peer"}
+    )
+    if "skipped" not in peer:
+        # Same evaluation budget, same thread setting: our compile + run against GPy's run
+        # (GPy compiles nothing). The first L-BFGS fit pays the compile, later ones reuse it.
+        compile_s = max(f["compile_s"] for k, f in best.items() if k.startswith("lbfgs-"))
+        peer["ratio_volpose_over_gpy"] = {
+            str(b): {
+                "with_compile": (compile_s + best[f"lbfgs-{b}"]["run_s"]) / peer[str(b)]["run_s"],
+                "run_only": best[f"lbfgs-{b}"]["run_s"] / peer[str(b)]["run_s"],
+            }
+            for b in budgets
+        }
+    results["peer"] = {"GPy": peer}
+    results["machine"]["loadavg_after_peer"] = os.getloadavg()
+
+    # Predictions in this process (its own thread settings, stated under "machine"); their cost
+    # does not depend on how far the fit went, so a short fit gives the posterior.
+    model = GPDM(args.latent, balanced=True, max_iters=50, progress=False, seed=args.seed)
+    model.fit(Y, segments)
     post = model.posterior()
     rng = np.random.default_rng(1)
     Xq = model.latent_[rng.choice(Y.shape[0], 1000)] + 0.05 * rng.standard_normal(
@@ -217,23 +322,58 @@ def run(args: argparse.Namespace) -> dict:
     return results
 
 
+def _flags(t: dict) -> str:
+    return ", ".join(f"{k}={t.get(k, '(unset)')}" for k in THREAD_VARS)
+
+
 def table(r: dict) -> str:
+    m = r["machine"]
     lines = [
         f"GPDM benchmark  N={r['sizes']['N']} D={r['sizes']['D']} d={r['sizes']['d']}  "
-        f"budget={r['sizes']['max_iters']} evaluations  {r['machine']['cpu_count']}-core CPU, "
-        f"XLA_FLAGS={r['machine']['XLA_FLAGS']}, load average (1 min) at start "
-        f"{r['machine']['loadavg_start'][0]:.1f}, end {r['machine']['loadavg_end'][0]:.1f}"
+        f"{m['cpu_count']}-core CPU, load average (1 min) at start {m['loadavg_start'][0]:.1f}, "
+        f"end {m['loadavg_end'][0]:.1f}"
     ]
     lines.append(
-        f"{'optimiser':<10}{'compile s':>10}{'run s':>9}{'iters':>7}{'evals':>7}"
+        f"{'fit':<12}{'compile s':>10}{'run s':>9}{'cpu s':>8}{'iters':>7}{'evals':>7}"
         f"{'start obj':>14}{'final obj':>14}"
     )
-    for name, f in r["fit"].items():
+    for setting, fits in r["fit"].items():
         lines.append(
-            f"{name:<10}{f['compile_s']:>10.2f}{f['run_s']:>9.2f}{f['iterations']:>7d}"
-            f"{f['evaluations']:>7d}{f['objective_start']:>14.2f}{f['objective']:>14.2f}"
+            f"-- threads {setting}: {_flags(fits['threads'])}; load after "
+            f"{fits['loadavg_after'][0]:.1f}"
         )
-    lines.append(f"peer GPy: {r['peer']['GPy']}")
+        for name, f in fits.items():
+            if not isinstance(f, dict) or "run_s" not in f:
+                continue
+            lines.append(
+                f"{name:<12}{f['compile_s']:>10.2f}{f['run_s']:>9.2f}{f['cpu_s']:>8.2f}"
+                f"{f['iterations']:>7d}"
+                f"{f['evaluations']:>7d}{f['objective_start']:>14.2f}{f['objective']:>14.2f}"
+            )
+    t = r["targets"]
+    lines.append(
+        f"target ({t['threads']}): L-BFGS compile + run {t['total_s']:.2f} s "
+        f"(< 10 s: {t['under_10_s']}); final objective <= GD of equal budget: "
+        f"{t['lbfgs_beats_gd_same_budget']}"
+    )
+    peer = r["peer"]["GPy"]
+    if "skipped" in peer:
+        lines.append(f"peer GPy GPLVM: skipped: {peer['skipped']}")
+    else:
+        for b, p in peer.items():
+            if isinstance(p, dict) and "run_s" in p:
+                lines.append(
+                    f"peer GPy {peer['version']} GPLVM (no dynamics), L-BFGS-B budget {b}, "
+                    f"threads {peer['threads']}: run {p['run_s']:.2f} s, {p['evaluations']} "
+                    f"evaluations ({p['status']}), its objective {p['objective_start']:.2f} -> "
+                    f"{p['objective']:.2f}"
+                )
+        for b, ratio in peer["ratio_volpose_over_gpy"].items():
+            lines.append(
+                f"volpose / GPy time at budget {b}: {ratio['with_compile']:.2f} with our compile, "
+                f"{ratio['run_only']:.2f} run only"
+            )
+    lines.append(f"predictions in the parent process: {_flags(m)}")
     for name, p in r["predict"].items():
         lines.append(
             f"predict {name:<24} median {p['median_ms']:8.3f} ms, min {p['min_ms']:8.3f} ms "
@@ -242,7 +382,7 @@ def table(r: dict) -> str:
     n = r["sizes"]["N"]
     for name, t in r.get("threads", {}).items():
         lines.append(
-            f"threads {name:<14} XLA_FLAGS={t['XLA_FLAGS']}: objective+grad median "
+            f"threads {name:<14} {_flags(t)}: objective+grad median "
             f"{t['objective_grad_ms']:.2f} / min {t['objective_grad_min_ms']:.2f} ms; "
             f"{n}x{n} Cholesky solve ({r['sizes']['D']} rhs) median "
             f"{t['cholesky_solve_ms']:.2f} / min "
@@ -260,6 +400,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-iters", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-threads", action="store_true", help="skip the XLA threading comparison")
+    ap.add_argument("--no-peer", action="store_true", help="skip the GPy GPLVM peer")
+    ap.add_argument("--long-iters", type=int, default=1000, help="second L-BFGS / peer budget")
+    ap.add_argument(
+        "--fit-threads",
+        nargs="+",
+        choices=list(THREAD_SETTINGS),
+        default=["single-thread"],
+        help="thread settings to fit under (the first is the headline and the peer's)",
+    )
     args = ap.parse_args(argv)
     r = run(args)
     print(table(r))

@@ -233,8 +233,12 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         model, fit_s = _fit(seed, iters)
         if save_model is not None:
             model.save(save_model)
-    # The window search around the previous heading: the computation the numpy loop repeats.
-    tp = TrackingParams(n_particles=n_particles, n_psi=n_psi, heading_search="window")
+    # volpose's default configuration, and the seed-shaped one (one window around the previous
+    # heading, the pose of the weighted mean latent): the computation the numpy loop repeats.
+    tp_default = TrackingParams(n_particles=n_particles, n_psi=n_psi)
+    tp = TrackingParams(n_particles=n_particles, n_psi=n_psi, heading_search="window",
+                        front_back=False, pose_estimate="mean")
+    default_tracker = VolumeTracker(model, tp_default)
     tracker = VolumeTracker(model, tp)
     dp = descriptor_params_of(model)
     u = _u(seed)
@@ -254,23 +258,27 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
     frame = lambda t: jax.tree.map(lambda a: a[t], obs)  # noqa: E731
     frames = [frame(t) for t in range(n_frames)]
 
-    # (1) the jitted step, one call per frame.
-    t0 = time.perf_counter()
-    state = tracker.init(frames[0], key)
-    jax.block_until_ready(tracker.step(state, frames[0], True, key))
-    compile_step = time.perf_counter() - t0
-    times, ests = [], []
-    cpu0 = time.process_time()
-    for t in range(n_frames):
+    # (1) the jitted step, one call per frame (both configurations).
+    def live(trk):
         t0 = time.perf_counter()
-        state, est = tracker.step(state, frames[t], True, key)
-        jax.block_until_ready(est)
-        times.append(time.perf_counter() - t0)
-        ests.append(est)
-    cpu_step = (time.process_time() - cpu0) / n_frames
-    step_ms = 1e3 * statistics.median(times[10:])
-    heading = np.array([float(e.heading) for e in ests])
-    heading_err = np.degrees(np.abs(np.angle(np.exp(1j * (heading - psi)))))
+        state = trk.init(frames[0], key)
+        jax.block_until_ready(trk.step(state, frames[0], True, key))
+        compile_s = time.perf_counter() - t0
+        times, ests = [], []
+        cpu0 = time.process_time()
+        for t in range(n_frames):
+            t0 = time.perf_counter()
+            state, est = trk.step(state, frames[t], True, key)
+            jax.block_until_ready(est)
+            times.append(time.perf_counter() - t0)
+            ests.append(est)
+        cpu = (time.process_time() - cpu0) / n_frames
+        heading = np.array([float(e.heading) for e in ests])
+        err = np.degrees(np.abs(np.angle(np.exp(1j * (heading - psi)))))
+        return state, compile_s, 1e3 * statistics.median(times[10:]), cpu, heading, err
+
+    state, compile_step, step_ms, cpu_step, heading, heading_err = live(tracker)
+    _, d_compile, d_ms, d_cpu, _, d_err = live(default_tracker)
 
     # (2) plain numpy, same arrays, same frame.
     p = make_params(model, tp)
@@ -284,7 +292,7 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
     npm["term"] = getattr(vm, "heading_term", "variance")
     npm["train_V"] = np.asarray(model.backmap.X)
     aux = {"heading": jnp.float32(0.3), "backmap": jnp.zeros(model.latent_dim, jnp.float32),
-           "variance": jnp.float32(0.0)}
+           "variance": jnp.float32(0.0), "side": jnp.float32(0.0)}
     P0 = np.asarray(state.particles, np.float64)
     ll_jax, _ = jax.jit(vm.log_likelihood)(tracker.filter.params, jnp.asarray(state.particles),
                                            frames[0], aux)
@@ -310,13 +318,13 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
     all_valid = np.stack([s[1] for s in seqs])
     keys = jax.random.split(jax.random.key(seed + 1), n_sequences)
     t0 = time.perf_counter()
-    jax.block_until_ready(tracker.run_batch(all_obs, all_valid, keys))
+    jax.block_until_ready(default_tracker.run_batch(all_obs, all_valid, keys))
     compile_batch = time.perf_counter() - t0
     bt = []
     cpu0 = time.process_time()
     for _ in range(3):
         t0 = time.perf_counter()
-        jax.block_until_ready(tracker.run_batch(all_obs, all_valid, keys))
+        jax.block_until_ready(default_tracker.run_batch(all_obs, all_valid, keys))
         bt.append(time.perf_counter() - t0)
     cpu_batch = (time.process_time() - cpu0) / (3 * n_sequences * n_frames)
     batch_s = statistics.median(bt)
@@ -335,7 +343,13 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         "check": {"max_abs_log_lik_diff_jax_vs_numpy": ll_diff,
                   "median_heading_error_deg": float(np.median(heading_err))},
         "step": {"compile_s": compile_step, "median_ms": step_ms, "fps": 1e3 / step_ms,
-                 "cpu_ms_per_frame": 1e3 * cpu_step, "frames": n_frames},
+                 "cpu_ms_per_frame": 1e3 * cpu_step, "frames": n_frames,
+                 "config": "seed-shaped: one window, pose of the mean latent"},
+        "step_default": {"compile_s": d_compile, "median_ms": d_ms, "fps": 1e3 / d_ms,
+                         "cpu_ms_per_frame": 1e3 * d_cpu, "frames": n_frames,
+                         "median_heading_error_deg": float(np.median(d_err)),
+                         "config": "volpose default: front-back windows + HMM, pose averaged "
+                                   "over particles"},
         "numpy_loop": {"median_ms": numpy_ms, "fps": 1e3 / numpy_ms,
                        "cpu_ms_per_frame": 1e3 * cpu_np, "frames": numpy_frames},
         "speedup_step_vs_numpy": numpy_ms / step_ms,
@@ -349,11 +363,14 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
 def _table(r: dict) -> str:
     m, s = r["machine"], r["settings"]
     rows = [
-        ("VolumeTracker.step (jitted)", f"{r['step']['compile_s']:.2f}", r["step"]["median_ms"],
+        ("step, volpose default (jitted)", f"{r['step_default']['compile_s']:.2f}",
+         r["step_default"]["median_ms"], r["step_default"]["fps"],
+         r["step_default"]["cpu_ms_per_frame"]),
+        ("step, seed-shaped (jitted)", f"{r['step']['compile_s']:.2f}", r["step"]["median_ms"],
          r["step"]["fps"], r["step"]["cpu_ms_per_frame"]),
         ("numpy per-particle/azimuth loop", "-", r["numpy_loop"]["median_ms"],
          r["numpy_loop"]["fps"], r["numpy_loop"]["cpu_ms_per_frame"]),
-        (f"run_batch {r['run_batch']['sequences']} x {r['run_batch']['frames']}",
+        (f"run_batch {r['run_batch']['sequences']} x {r['run_batch']['frames']} (default)",
          f"{r['run_batch']['compile_s_incl_first_run']:.2f}",
          1e3 / r["run_batch"]["fps"], r["run_batch"]["fps"], r["run_batch"]["cpu_ms_per_frame"]),
     ]
@@ -369,7 +386,7 @@ def _table(r: dict) -> str:
     ]
     for name, c, ms, fps, cpu in rows:
         lines.append(f"{name:<34}{c:>10}{ms:>17.3f}{fps:>11.1f}{cpu:>14.3f}")
-    lines += ["", f"step vs numpy loop: {r['speedup_step_vs_numpy']:.0f}x (same run; "
+    lines += ["", f"seed-shaped step vs numpy loop: {r['speedup_step_vs_numpy']:.0f}x (same run; "
               f"log-likelihoods agree to {r['check']['max_abs_log_lik_diff_jax_vs_numpy']:.1e}); "
               f"median heading error {r['check']['median_heading_error_deg']:.1f} deg; "
               f"describe {r['describe_ms_per_frame']:.2f} ms/frame (not in the step)"]

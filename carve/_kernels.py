@@ -5,18 +5,26 @@ Layout shared with :func:`carve.hull.build_tables`:
 - voxels are numbered in *hierarchical* order: ``hid = cell_L * B**L + ... + d_1 * B + d_0``
   where ``B = block**3`` and ``d_l`` is the voxel's child position inside its level-``l + 1``
   cell, so the ``B`` children of a cell are contiguous and a level-``l`` cell is ``hid // B**l``;
-- ``pix (n_views, n_vox) int32``: flat index ``view * H * W + row * W + col`` of each voxel
-  centre's pixel, or ``n_views * H * W`` (out of bounds, read as foreground) where the camera
-  does not see the voxel;
-- ``valid (n_vox,) bool``: False for the padding voxels beyond the grid and for voxels seen by
-  fewer than ``min_views`` cameras;
-- ``gidx (n_vox,) int32``: C-order index into the ``(nx, ny, nz)`` grid, or ``nx * ny * nz``
-  for padding voxels;
-- ``rects[l] (n_views, n_cells, 4) int32``: for the cells of level ``l + 1``, flat indices of
-  2 x 2 cells of the foreground-tile pyramid (:func:`_tile_pyramid`) that together cover the
-  tiles of every valid voxel centre of the cell; a cell that a camera does not see in full has
-  an out-of-bounds index (read as foreground: "cannot rule it out") and a cell without valid
-  voxels points at the pyramid's final False slot in every view (always ruled out).
+- ``pix (n_cells_1, n_views, B) int32``: per level-1 cell, the flat index
+  ``view * H * W + row * W + col`` of each of its voxel centres' pixel, or ``n_views * H * W``
+  (out of bounds, read as foreground) where the camera does not see the voxel. One cell's
+  block is contiguous, so the kernel gathers whole blocks (one index per cell, not per voxel);
+- ``valid (n_cells_1, B) bool``: False for the padding voxels beyond the grid and for voxels
+  seen by fewer than ``min_views`` cameras;
+- ``cell_base (n_cells_1,) int32``: C-order grid index of each level-1 cell's first voxel; a
+  voxel's index is ``cell_base + child_offset[d_0]`` (``child_offset``: static, from the grid
+  shape), meaningful for valid voxels only;
+- ``rects[l]`` for the cells of level ``l + 1``: one flat index per (cell, view) into the
+  *window pyramid* (:func:`_window_pyramid`): the entry "is there foreground in the 1 x 1,
+  1 x 2, 2 x 1 or 2 x 2 block of foreground-tile-pyramid cells at this corner", whose block
+  covers the tiles of every valid voxel centre of the cell. A cell that a camera does not see in
+  full has an out-of-bounds index (read as foreground: "cannot rule it out") and a cell without
+  valid voxels points at the pyramid's final False slot in every view (always ruled out). The
+  top level is ``(n_views, n_top)``; the levels below are ``(n_parents, n_views, B)``, grouped
+  by parent cell like ``pix``.
+
+XLA fuses cheap elementwise producers into *each* of their consumers: the pyramid's first
+level ends in a reduce so that the silhouettes are read once, not once per pyramid level.
 
 Outputs are compact: the grid indices of the occupied voxels, padded with ``nx * ny * nz``.
 """
@@ -29,34 +37,64 @@ import jax
 import jax.numpy as jnp
 
 
-def _tile_pyramid(words: jax.Array, tile: int) -> jax.Array:
-    """Foreground-tile pyramid of each view, flattened, with one False slot appended.
+def _or_all(parts):
+    out = parts[0]
+    for p in parts[1:]:
+        out = out | p
+    return out
+
+
+def _tile_level0(words: jax.Array, tile: int) -> jax.Array:
+    """(n_views, ceil(H / tile), ceil(W / tile)) bool: any foreground in each tile.
 
     words (n_views, H, W // 4) uint32: the silhouettes' bytes, 4 pixels per word (ORing words
-    reads a quarter as many elements as pixels). Level 0 = "any foreground in this
-    ``tile x tile`` block" (``tile`` a multiple of 4), level p + 1 = OR of 2 x 2 cells of level
-    p, down to 1 x 1; levels concatenated in order, each (n_views, h_p, w_p) in C order.
+    reads a quarter as many elements as pixels); ``tile`` a multiple of 4.
     """
     n, h, w4 = words.shape
     tw = tile // 4
     ht, wt = -(-h // tile), -(-w4 // tw)
     if (ht * tile, wt * tw) != (h, w4):
         words = jnp.pad(words, ((0, 0), (0, ht * tile - h), (0, wt * tw - w4)))
-    blocks = words.reshape(n, ht, tile, wt, tw)
-    acc = blocks[:, :, 0]
-    for row in range(1, tile):  # an explicit OR chain fuses into one pass (a reduce does not)
-        acc = acc | blocks[:, :, row]
-    word = acc[..., 0]
-    for col in range(1, tw):
-        word = word | acc[..., col]
-    level = word != 0
-    levels = [level]
+    rows = words.reshape(n, ht, tile, wt * tw)
+    acc = _or_all([rows[:, :, r] for r in range(tile)])  # contiguous rows: one vector pass
+    # A reduce (not more slices) for the last step: XLA does not fuse a reduce into its
+    # consumers, so the level is computed once instead of once per pyramid level using it.
+    acc = acc.reshape(n, ht, wt, tw)
+    return jax.lax.reduce(acc, jnp.uint32(0), jax.lax.bitwise_or, (3,)) != 0
+
+
+def _halve(level: jax.Array) -> jax.Array:
+    """The next pyramid level: OR of 2 x 2 cells (odd sizes padded with False)."""
+    n, lh, lw = level.shape
+    level = jnp.pad(level, ((0, 0), (0, lh % 2), (0, lw % 2)))
+    q = level.reshape(n, -(-lh // 2), 2, -(-lw // 2), 2)
+    return q[:, :, 0, :, 0] | q[:, :, 0, :, 1] | q[:, :, 1, :, 0] | q[:, :, 1, :, 1]
+
+
+def _windows(level: jax.Array) -> jax.Array:
+    """(4, n, h, w) bool: OR over the 1 x 1, 1 x 2, 2 x 1 and 2 x 2 blocks at each cell."""
+    right = jnp.pad(level[:, :, 1:], ((0, 0), (0, 0), (0, 1)))
+    row2 = level | right
+    w1x2 = row2
+    w2x1 = level | jnp.pad(level[:, 1:], ((0, 0), (0, 1), (0, 0)))
+    w2x2 = row2 | jnp.pad(row2[:, 1:], ((0, 0), (0, 1), (0, 0)))
+    return jnp.stack([level, w1x2, w2x1, w2x2])
+
+
+def _window_pyramid(words: jax.Array, tile: int) -> jax.Array:
+    """Window pyramid of each view, flattened, with one False slot appended.
+
+    Level 0 = "any foreground in this ``tile x tile`` block", level p + 1 = OR of 2 x 2 cells
+    of level p, down to 1 x 1. Each level is stored as its four windows (:func:`_windows`),
+    ``(4, n_views, h_p, w_p)`` in C order; levels concatenated in order. A 2 x 2 block of
+    pyramid cells is then one read instead of four.
+    """
+    level = _tile_level0(words, tile)
+    parts = [_windows(level).reshape(-1)]
     while level.shape[1] > 1 or level.shape[2] > 1:
-        lh, lw = level.shape[1:]
-        level = jnp.pad(level, ((0, 0), (0, lh % 2), (0, lw % 2)))
-        level = level.reshape(n, -(-lh // 2), 2, -(-lw // 2), 2).any(axis=(2, 4))
-        levels.append(level)
-    return jnp.concatenate([lv.reshape(-1) for lv in levels] + [jnp.zeros((1,), dtype=bool)])
+        level = _halve(level)
+        parts.append(_windows(level).reshape(-1))
+    return jnp.concatenate(parts + [jnp.zeros((1,), dtype=bool)])
 
 
 def _pixels(words: jax.Array) -> jax.Array:
@@ -64,70 +102,121 @@ def _pixels(words: jax.Array) -> jax.Array:
     return jax.lax.bitcast_convert_type(words, jnp.uint8).reshape(-1)
 
 
-def _cells_pass(pyr: jax.Array, rect: jax.Array, max_missing: jax.Array) -> jax.Array:
-    """(n_cells,) bool: a cell survives when at most ``max_missing`` views rule it out."""
-    hit = pyr.at[rect].get(mode="fill", fill_value=True).any(axis=-1)
-    ruled_out = jnp.sum(~hit, axis=0, dtype=jnp.int32)
-    return ruled_out <= max_missing
+def _survives(hit: jax.Array, axis: int, max_missing: jax.Array) -> jax.Array:
+    """True where at most ``max_missing`` views (along ``axis``) have no foreground.
 
-
-def _voxels_occupied(sil_flat, pix_rows, valid_rows, max_missing):
-    """(n,) bool: foreground in all views that see the voxel but ``max_missing``.
-
-    pix_rows (n_views, n) int32, valid_rows (n,) bool.
+    A reduce, not a chain of slices: each slice of a gather would be fused with its own copy
+    of the gather.
     """
-    fg = sil_flat.at[pix_rows].get(mode="fill", fill_value=1) != 0
-    background = pix_rows.shape[0] - jnp.sum(fg, axis=0, dtype=jnp.int32)
-    return valid_rows & (background <= max_missing)
+    seen_fg = jnp.sum(hit, axis=axis, dtype=jnp.int32)
+    return hit.shape[axis] - seen_fg <= max_missing
 
 
-def _carve_one(words, max_missing, pix, valid, gidx, rects, *, tile, n_children, caps, n_grid):
+def _cells_pass(pyr, rect, axis, max_missing):
+    """bool: a cell survives when at most ``max_missing`` views rule it out."""
+    hit = pyr.at[rect].get(mode="fill", fill_value=True)
+    return _survives(hit, axis, max_missing)
+
+
+def _voxels_occupied(sil_flat, pix_blocks, valid_blocks, max_missing):
+    """(n_cells, B) bool: foreground in all views that see the voxel but ``max_missing``.
+
+    pix_blocks (n_cells, n_views, B) int32, valid_blocks (n_cells, B) bool.
+    """
+    fg = sil_flat.at[pix_blocks].get(mode="fill", fill_value=1) != 0
+    return valid_blocks & _survives(fg, 1, max_missing)
+
+
+def _compact(mask: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
+    """``jnp.nonzero(mask.ravel(), size=size, fill_value=0)`` and the count, by rows.
+
+    mask (m, b) bool. Prefix sums over the short rows and over the row counts instead of one
+    over all ``m * b`` elements (XLA:CPU's long prefix sums are slow).
+    """
+    m, b = mask.shape
+    as_int = mask.astype(jnp.int32)
+    within = jax.lax.cumsum(as_int, axis=1)
+    per_row = within[:, -1]
+    row_start = jax.lax.cumsum(per_row) - per_row
+    slot = jnp.where(mask, row_start[:, None] + within - 1, size).reshape(-1)
+    pos = jnp.zeros((size,), jnp.int32).at[slot].set(
+        jnp.arange(m * b, dtype=jnp.int32), mode="drop")
+    return pos, jnp.sum(per_row)
+
+
+def child_offsets(grid_shape, block: int):
+    """(block**3,) int32 C-order grid offset of each child of a level-1 cell (static)."""
+    _, ny, nz = grid_shape
+    d = jnp.arange(block**3, dtype=jnp.int32)
+    dx, dy, dz = d // (block * block), (d // block) % block, d % block
+    return (dx * ny + dy) * nz + dz
+
+
+def _carve_one(words, max_missing, pix, valid, cell_base, rects, *, tile, block, caps,
+               grid_shape):
     """Coarse-to-fine carving of one frame (words (n_views, H, W // 4) uint32).
 
-    Returns the occupied grid indices (caps[0] * n_children,) int32 padded with ``n_grid``, and
-    an overflow flag (some level had more survivors than its capacity).
+    Returns the occupied grid indices (caps[0] * B,) int32 padded with ``n_grid``, and an
+    overflow flag (some level had more survivors than its capacity).
     """
-    pyr = _tile_pyramid(words, tile)
-    alive = _cells_pass(pyr, rects[-1], max_missing)  # top level: every cell
-    ids = None  # cell ids of the level being expanded (None: all cells, in order)
+    n_children = block**3
+    n_grid = grid_shape[0] * grid_shape[1] * grid_shape[2]
+    pyr = _window_pyramid(words, tile)
+    alive = _cells_pass(pyr, rects[-1], 0, max_missing)  # top level: every cell, (n_top,)
+    n_top = alive.shape[0]
+    row = 32 if n_top >= 1024 else 8
+    alive = jnp.pad(alive, (0, -n_top % row)).reshape(-1, row)
+    parents_prev = None  # cell ids of the level whose children ``alive`` covers
     overflow = jnp.zeros((), dtype=bool)
-    child = jnp.arange(n_children, dtype=jnp.int32)
     for level in range(len(rects) - 1, -1, -1):
         cap = caps[level]
-        count = jnp.sum(alive, dtype=jnp.int32)
+        pos, count = _compact(alive, cap)
         overflow = overflow | (count > cap)
-        (pos,) = jnp.nonzero(alive, size=cap, fill_value=0)
         keep = jnp.arange(cap, dtype=jnp.int32) < count
-        parents = pos.astype(jnp.int32) if ids is None else ids[pos]
-        ids = (parents[:, None] * n_children + child[None, :]).reshape(-1)
-        keep = jnp.repeat(keep, n_children)
+        # Ids of the surviving cells of level ``level + 1``.
+        if parents_prev is None:
+            parents = pos
+        else:
+            parents = parents_prev[pos // n_children] * n_children + pos % n_children
         if level > 0:
-            alive = keep & _cells_pass(pyr, rects[level - 1][:, ids], max_missing)
-    occ = keep & _voxels_occupied(_pixels(words), pix[:, ids], valid[ids], max_missing)
-    return jnp.where(occ, gidx[ids], n_grid), overflow
+            passed = _cells_pass(pyr, rects[level - 1][parents], 1, max_missing)
+            alive = keep[:, None] & passed  # (cap, B)
+            parents_prev = parents
+    occ = keep[:, None] & _voxels_occupied(_pixels(words), pix[parents], valid[parents],
+                                           max_missing)
+    gidx = cell_base[parents][:, None] + child_offsets(grid_shape, block)[None, :]
+    return jnp.where(occ, gidx, n_grid).reshape(-1), overflow
 
 
-@partial(jax.jit, static_argnames=("tile", "n_children", "caps", "n_grid"))
-def carve_frames(sils, max_missing, pix, valid, gidx, rects, *, tile, n_children, caps, n_grid):
+@partial(jax.jit, static_argnames=("tile", "block", "caps", "grid_shape"))
+def carve_frames(sils, max_missing, pix, valid, cell_base, rects, *, tile, block, caps,
+                 grid_shape):
     """Coarse-to-fine carving of a batch, frame after frame inside one call (``lax.map``).
 
     sils (n_frames, n_views, H, W // 4) uint32, max_missing () int32 ->
-    occupied grid indices (n_frames, caps[0] * n_children) int32, overflow (n_frames,) bool.
+    occupied grid indices (n_frames, caps[0] * block**3) int32, overflow (n_frames,) bool.
     """
-    one = partial(_carve_one, max_missing=max_missing, pix=pix, valid=valid, gidx=gidx,
-                  rects=rects, tile=tile, n_children=n_children, caps=caps, n_grid=n_grid)
+    one = partial(_carve_one, max_missing=max_missing, pix=pix, valid=valid,
+                  cell_base=cell_base, rects=rects, tile=tile, block=block, caps=caps,
+                  grid_shape=grid_shape)
+    if sils.shape[0] == 1:  # no loop around a single frame
+        idx, over = one(sils[0])
+        return idx[None], over[None]
     return jax.lax.map(one, sils)
 
 
-@partial(jax.jit, static_argnames=("n_grid",))
-def carve_frames_dense(sils, max_missing, pix, valid, gidx, *, n_grid):
+@partial(jax.jit, static_argnames=("block", "grid_shape"))
+def carve_frames_dense(sils, max_missing, pix, valid, cell_base, *, block, grid_shape):
     """Every voxel tested (the exact fallback): (n_frames, n_grid) bool occupancy.
 
     sils (n_frames, n_views, H, W // 4) uint32 as for :func:`carve_frames`.
     """
+    n_grid = grid_shape[0] * grid_shape[1] * grid_shape[2]
+    gidx = cell_base[:, None] + child_offsets(grid_shape, block)[None, :]
+    gidx = jnp.where(valid, gidx, n_grid).reshape(-1)  # padding voxels: dropped
 
     def one(sil):
-        occ = _voxels_occupied(_pixels(sil), pix, valid, max_missing)
+        occ = _voxels_occupied(_pixels(sil), pix, valid, max_missing).reshape(-1)
         return jnp.zeros((n_grid,), dtype=bool).at[gidx].set(occ, mode="drop")
 
     return jax.lax.map(one, sils)

@@ -36,6 +36,7 @@ __all__ = [
     "surface_mask",
     "surface_voxels",
     "occupied_and_surface",
+    "occupied_axes_and_surface",
     "MAX_BOX_EDGE",
 ]
 
@@ -182,6 +183,21 @@ class VoxelGrid:
             flat.flags.writeable = False
             object.__setattr__(self, "flat_indices", flat)
 
+    @classmethod
+    def _trusted(cls, occupancy: np.ndarray, grid_to_world: np.ndarray, voxel: float,
+                 flat_indices: np.ndarray | None) -> VoxelGrid:
+        """A grid from a producer that guarantees the invariants (carving): read-only arrays,
+        a valid axis-aligned ``grid_to_world``, ``flat_indices`` exactly the occupied voxels.
+
+        Skips the validation of ``__post_init__``, whose count of the occupied voxels is a
+        pass over the whole (mostly empty) grid per frame.
+        """
+        grid = object.__new__(cls)
+        for name, value in (("occupancy", occupancy), ("grid_to_world", grid_to_world),
+                            ("voxel", float(voxel)), ("flat_indices", flat_indices)):
+            object.__setattr__(grid, name, value)
+        return grid
+
     def occupied_flat(self) -> np.ndarray:
         """(n_occupied,) int64 sorted C-order indices of the occupied voxels.
 
@@ -258,21 +274,37 @@ def surface_voxels(grid: VoxelGrid) -> np.ndarray:
 
 def occupied_and_surface(grid: VoxelGrid) -> tuple[np.ndarray, np.ndarray]:
     """Occupied voxel indices ``(n, 3) int64`` (C order) and which are surface ``(n,) bool``."""
+    (i, j, k), flat, surface = occupied_axes_and_surface(grid)
+    return np.stack([i, j, k], axis=-1), surface
+
+
+def occupied_axes_and_surface(grid: VoxelGrid):
+    """``(i, j, k)`` of the occupied voxels (three (n,) int64, C order), their sorted flat
+    indices (n,) int64, and which are surface voxels (n,) bool.
+
+    Looks up neighbours of the occupied voxels only (no pass over a large, mostly empty grid):
+    the z neighbours from the sorted flat indices themselves (C order puts them side by side),
+    the x and y neighbours with one 1-D take each.
+    """
     occ = grid.occupancy
+    nx, ny, nz = occ.shape
     flat = grid.occupied_flat()
-    idx = np.stack(np.unravel_index(flat, occ.shape), axis=-1).astype(np.int64)
-    lookup = occ.reshape(-1)
-    surface = np.zeros(len(idx), dtype=bool)
-    strides = (occ.shape[1] * occ.shape[2], occ.shape[2], 1)
-    for axis in range(3):
-        n, stride = occ.shape[axis], strides[axis]
-        at = idx[:, axis]
-        # Neighbours across the grid's faces are empty; the others are looked up (1-D take).
-        low, high = at == 0, at == n - 1
-        surface |= low | high
-        surface |= ~lookup.take(np.where(low, flat, flat - stride))
-        surface |= ~lookup.take(np.where(high, flat, flat + stride))
-    return idx, surface
+    nyz = ny * nz
+    i, rem = np.divmod(flat, nyz)
+    j, k = np.divmod(rem, nz)
+    # Neighbours across the grid's faces are empty.
+    surface = (i == 0) | (i == nx - 1) | (j == 0) | (j == ny - 1) | (k == 0) | (k == nz - 1)
+    if len(flat):
+        step = np.diff(flat) != 1  # z neighbour missing (a face voxel is flagged already)
+        surface[:-1] |= step
+        surface[1:] |= step
+        surface[0] = surface[-1] = True  # nothing below the first, nothing above the last
+        lookup = occ.reshape(-1)
+        last = lookup.size - 1
+        for stride in (nz, nyz):  # face voxels are flagged, so clipping reads nothing wrong
+            surface |= ~lookup.take(np.minimum(flat + stride, last))
+            surface |= ~lookup.take(np.maximum(flat - stride, 0))
+    return (i, j, k), flat, surface
 
 
 def _occupied_bounds(occ: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

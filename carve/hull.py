@@ -13,9 +13,10 @@ included) and every frame is then pure table look-ups in one jitted call:
    cell's voxel centres (level 0: ``tile x tile``-pixel tiles, "any foreground here"; each level
    above ORs 2 x 2 cells of the one below; the level is the first where the cell's rectangle of
    tiles spans at most 2 x 2). Per frame the pyramid costs one pass over the silhouettes (ORing
-   32-bit words, 4 pixels each) and answers "may this cell touch the foreground?" in four reads
-   (an integral image would answer for the exact rectangle, but its cumulative sums cost more
-   on XLA:CPU than they save). A camera *rules out* a cell that it sees entirely and whose
+   32-bit words, 4 pixels each) and answers "may this cell touch the foreground?" in one read
+   of a level's precomputed 1 x 1, 1 x 2, 2 x 1 or 2 x 2 windows (an integral image would
+   answer for the exact rectangle, but its cumulative sums cost more on XLA:CPU than they
+   save). A camera *rules out* a cell that it sees entirely and whose
    covering pyramid cells are all background; a cell survives when at most ``max_missing``
    cameras rule it out. This test is conservative (a surviving cell may be empty; a ruled-out
    cell contains no occupied voxel), so only the fine voxels of surviving cells need testing,
@@ -24,9 +25,16 @@ included) and every frame is then pure table look-ups in one jitted call:
    When a frame has more survivors than the capacity it is carved again by testing every voxel
    and a :class:`CapacityWarning` is issued: voxels are never dropped.
 
-Table memory: ``37 bytes x voxels of the padded grid`` for 8 views (a pixel index per view, a
-valid flag and a grid index per voxel) plus the small per-cell tables; about 150 MiB for the
-default 3.6 x 3.6 x 2.2 m box of an 8-camera ring at 2 cm (:meth:`CarvingTables.nbytes`).
+Table memory: ``33 bytes x voxels of the padded grid`` for 8 views (a pixel index per view and
+a valid flag per voxel) plus the small per-cell tables (one pyramid index per cell and view, a
+grid index per level-1 cell); about 132 MiB for the default 3.6 x 3.6 x 2.2 m box of an
+8-camera ring at 2 cm (:meth:`CarvingTables.nbytes`).
+
+Speed notes (XLA:CPU, measured): the kernel gathers per *cell*, not per voxel (a level-1
+cell's 64 pixel indices per view are one contiguous block, its grid indices are a base plus a
+static offset); a 2 x 2 block of pyramid cells is one read of a precomputed "window" level; the
+pyramid reads the silhouettes once (see :mod:`carve._kernels` for what XLA would otherwise
+fuse several times); compaction of the surviving cells uses short prefix sums.
 
 The occupancy rule: a voxel is occupied when it projects onto foreground in every camera that
 sees it, or in all but ``max_missing`` of them (for noisy masks). A camera *sees* a voxel when
@@ -154,7 +162,7 @@ class CarvingTables:
     params : CarvingParams
     caps : tuple of int
         Surviving-cell capacity at levels 1, 2, ...
-    pix, valid, gidx, rects :
+    pix, valid, cell_base, rects :
         Device arrays, see :mod:`carve._kernels`.
     """
 
@@ -165,7 +173,7 @@ class CarvingTables:
     caps: tuple[int, ...]  # grown in place (at most params.max_growth doublings) on overflow
     pix: object
     valid: object
-    gidx: object
+    cell_base: object
     rects: tuple
     max_caps: tuple[int, ...] = ()
     growth: int = 0
@@ -182,7 +190,7 @@ class CarvingTables:
     @property
     def nbytes(self) -> int:
         """Device memory of the tables (bytes)."""
-        arrays = [self.pix, self.valid, self.gidx, *self.rects]
+        arrays = [self.pix, self.valid, self.cell_base, *self.rects]
         return int(sum(a.size * a.dtype.itemsize for a in arrays))
 
     def describe_memory(self) -> str:
@@ -289,13 +297,19 @@ def build_tables(
     i, j, k = np.unravel_index(hier_to_padded, tuple(padded))
     del hier_to_padded
     inside = (i < spec.shape[0]) & (j < spec.shape[1]) & (k < spec.shape[2])
-    n_grid = spec.n_voxels
-    gidx = np.where(inside, (i * spec.shape[1] + j) * spec.shape[2] + k, n_grid).astype(np.int32)
+    # C-order grid index of each level-1 cell's first voxel (child 0): a voxel's index is this
+    # plus a static offset of its child position (only valid voxels are ever read back).
+    ny, nz = spec.shape[1], spec.shape[2]
+    first = slice(None, None, n_children)
+    cell_base = ((i[first] * ny + j[first]) * nz + k[first]).astype(np.int32)
     centres = spec.indices_to_points(np.stack([i, j, k], axis=-1))
     del i, j, k
 
     oob = n_views * height * stride
-    pix = np.full((n_views, n_vox), oob, dtype=np.int32)
+    n_cells1 = n_vox // n_children
+    # (n_cells_1, n_views, B): one level-1 cell's pixels are one contiguous block, so the
+    # kernel gathers one index per cell instead of one per voxel.
+    pix = np.empty((n_cells1, n_views, n_children), dtype=np.int32)
     # Pixel rows and columns only feed the per-cell rectangles: int16 halves the peak memory.
     small = np.int16 if max(height, width) < np.iinfo(np.int16).max else np.int32
     rows = np.zeros((n_vox, n_views), dtype=small)
@@ -305,7 +319,8 @@ def build_tables(
         r, c, s = voxel_pixels(cam, centres)
         s &= inside
         rows[:, view], cols[:, view], seen[:, view] = r, c, s
-        pix[view, s] = (view * height * stride + r * stride + c)[s]
+        pix[:, view, :] = np.where(s, view * height * stride + r * stride + c,
+                                   oob).reshape(n_cells1, n_children)
     del centres
     valid = inside & (seen.sum(axis=1) >= params.min_views)
 
@@ -338,7 +353,12 @@ def build_tables(
             "rmin": group(stats["rmin"], np.min), "rmax": group(stats["rmax"], np.max),
             "cmin": group(stats["cmin"], np.min), "cmax": group(stats["cmax"], np.max),
         }
-        rects.append(_rects(stats, tile, shapes))
+        cell_rects = _rects(stats, tile, shapes)
+        if level < n_levels:  # grouped by parent cell: (n_parents, n_views, B)
+            cell_rects = cell_rects.reshape(-1, n_children, n_views).transpose(0, 2, 1)
+        else:  # the top level is passed whole: (n_views, n_top)
+            cell_rects = cell_rects.T
+        rects.append(np.ascontiguousarray(cell_rects))
         cell_volume *= n_children
         volume = params.capacity[min(level - 1, len(params.capacity) - 1)]
         caps.append(int(min(n_cells, max(_MIN_CAP, math.ceil(volume / cell_volume)))))
@@ -351,8 +371,8 @@ def build_tables(
         params=params,
         caps=tuple(caps),
         pix=jnp.asarray(pix),
-        valid=jnp.asarray(valid),
-        gidx=jnp.asarray(gidx),
+        valid=jnp.asarray(valid.reshape(n_cells1, n_children)),
+        cell_base=jnp.asarray(cell_base),
         rects=tuple(jnp.asarray(r) for r in rects),
         max_caps=tuple(max_caps),
     )
@@ -369,30 +389,30 @@ def pyramid_shapes(n_views: int, height: int, width: int, tile: int) -> list[tup
 
 
 def _rects(stats, tile, shapes) -> np.ndarray:
-    """(n_views, n_cells, 4) int32 pyramid indices of each cell's covering 2 x 2 tiles."""
+    """(n_cells, n_views) int32 window-pyramid index of each cell's covering 2 x 2 tiles."""
     n_cells, n_views = stats["rmin"].shape
     any_valid = stats["any"][:, None]
     full = stats["full"] & any_valid
     y0, y1, x0, x1 = (np.where(full, stats[key], 0).astype(np.int64) // tile
                       for key in ("rmin", "rmax", "cmin", "cmax"))
     view = np.arange(n_views, dtype=np.int64)[None, :]
-    out = np.zeros((n_cells, n_views, 4), dtype=np.int64)
+    out = np.zeros((n_cells, n_views), dtype=np.int64)
     done = np.zeros((n_cells, n_views), dtype=bool)
     offset = 0
     for p, (h, w) in enumerate(shapes):
-        # The first level at which the rectangle spans at most 2 x 2 pyramid cells.
-        fits = ~done & ((y1 >> p) - (y0 >> p) <= 1) & ((x1 >> p) - (x0 >> p) <= 1)
-        base = offset + view * (h * w)
+        # The first level at which the rectangle spans at most 2 x 2 pyramid cells; the window
+        # (1 x 1, 1 x 2, 2 x 1 or 2 x 2, see carve._kernels._windows) is its exact span.
         ya, yb, xa, xb = y0 >> p, y1 >> p, x0 >> p, x1 >> p
-        corners = np.stack([base + ya * w + xa, base + ya * w + xb,
-                            base + yb * w + xa, base + yb * w + xb], axis=-1)
-        out = np.where(fits[..., None], corners, out)
+        fits = ~done & (yb - ya <= 1) & (xb - xa <= 1)
+        window = (xb > xa).astype(np.int64) + 2 * (yb > ya)
+        index = offset + (window * n_views + view) * (h * w) + ya * w + xa
+        out = np.where(fits, index, out)
         done |= fits
-        offset += n_views * h * w
+        offset += 4 * n_views * h * w
     false_slot = offset  # the pyramid's appended False element
     oob = offset + 1  # read as foreground
-    out = np.where(full[..., None], out, np.where(any_valid[..., None], oob, false_slot))
-    return np.ascontiguousarray(out.transpose(1, 0, 2)).astype(np.int32)
+    out = np.where(full, out, np.where(any_valid, oob, false_slot))
+    return out.astype(np.int32)
 
 
 def _check_silhouettes(silhouettes, tables: CarvingTables, batch: bool) -> np.ndarray:
@@ -431,9 +451,20 @@ def _grids(occ: np.ndarray, tables: CarvingTables, flats=None) -> tuple[VoxelGri
     spec = tables.spec
     occ = occ.reshape(-1, *spec.shape)
     occ.flags.writeable = False  # VoxelGrid keeps read-only arrays without copying
-    flats = [None] * len(occ) if flats is None else flats
-    return tuple(VoxelGrid(o, spec.grid_to_world, spec.voxel, flat_indices=f)
-                 for o, f in zip(occ, flats, strict=True))
+    if flats is None:
+        return tuple(VoxelGrid(o, spec.grid_to_world, spec.voxel) for o in occ)
+    # The carving kernel's own output: the invariants hold by construction, so skip the
+    # per-frame validation pass over the whole grid.
+    g2w = spec.grid_to_world
+    g2w.flags.writeable = False
+    grids = []
+    for o, f in zip(occ, flats, strict=True):
+        if f is not None:
+            f.flags.writeable = False
+            grids.append(VoxelGrid._trusted(o, g2w, spec.voxel, f))
+        else:
+            grids.append(VoxelGrid(o, g2w, spec.voxel))
+    return tuple(grids)
 
 
 def device_silhouettes(silhouettes: np.ndarray):
@@ -473,9 +504,9 @@ def carve_indices(silhouettes, tables: CarvingTables, *, max_missing: int = 0):
     from carve import _kernels
 
     return _kernels.carve_frames(
-        silhouettes, jnp.int32(max_missing), tables.pix, tables.valid, tables.gidx,
-        tables.rects, tile=int(tables.params.tile), n_children=int(tables.params.block) ** 3,
-        caps=tables.caps, n_grid=tables.spec.n_voxels,
+        silhouettes, jnp.int32(max_missing), tables.pix, tables.valid, tables.cell_base,
+        tables.rects, tile=int(tables.params.tile), block=int(tables.params.block),
+        caps=tables.caps, grid_shape=tables.spec.shape,
     )
 
 
@@ -546,8 +577,8 @@ def _dense(sils: np.ndarray, tables: CarvingTables, k: int) -> np.ndarray:
     from carve import _kernels
 
     occ = _kernels.carve_frames_dense(
-        device_silhouettes(sils), jnp.int32(k), tables.pix, tables.valid, tables.gidx,
-        n_grid=tables.spec.n_voxels,
+        device_silhouettes(sils), jnp.int32(k), tables.pix, tables.valid, tables.cell_base,
+        block=int(tables.params.block), grid_shape=tables.spec.shape,
     )
     return np.asarray(occ)
 

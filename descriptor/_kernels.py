@@ -11,9 +11,12 @@ to 1024 bins). Rotating by ``psi`` adds ``s = psi / (2 pi / na) = k + g`` bins (
 ``g = qg / Q``): the new bin is ``b + k + [q + qg >= Q]`` modulo ``na``, in integers, so a
 multiple of a bin (``qg = 0``) is exactly a cyclic shift.
 
-Per frame the voxels' keys ``bin * Q + q`` are sorted once (:func:`sorted_keys`); every rotation
-is then binary searches in that sorted array (:func:`rotated_counts`), whose cost does not grow
-with the number of voxels.
+Per frame the voxels' keys ``bin * Q + q`` are sorted once; every rotation is then binary
+searches in that sorted array (:func:`rotated_counts`), whose cost does not grow with the
+number of voxels. :func:`descriptor.describe` computes the keys here
+(:func:`unsorted_keys`) and sorts and counts them with numpy (XLA:CPU's comparator sort is
+several times slower); :func:`describe_frame` is the all-device equivalent (same keys, counts
+and features, checked by the tests). Features are ``counts * inverse_count(n)`` everywhere.
 """
 
 from __future__ import annotations
@@ -51,6 +54,15 @@ def _azimuth_bins(dx, dy, na: int):
         b = jnp.minimum(jnp.floor(u).astype(jnp.int32), na - 1)
         f = jnp.clip(u - b.astype(jnp.float32), 0.0, 1.0 - 1e-7)
     return b, f
+
+
+def inverse_count(n):
+    """``1 / max(n, 1)`` in float32: features are ``counts * inverse_count(n)``.
+
+    A product with one reciprocal (what XLA makes of the division anyway), so that the host
+    can form the same features from integer counts and this one device-computed number.
+    """
+    return jnp.float32(1.0) / jnp.maximum(jnp.asarray(n, jnp.float32), jnp.float32(1.0))
 
 
 def _histogram(index, weight, n_features):
@@ -117,8 +129,27 @@ def describe_frame(dx, dy, base, n, *, nz, na, nr):
     keys = sorted_keys(dx, dy, base, mask, nz=nz, na=na, nr=nr)
     zero = jnp.zeros((1,), jnp.int32)
     counts = _rotated_counts(keys, zero, zero, nz, na, nr)[0]
-    features = counts.astype(jnp.float32) / jnp.maximum(jnp.asarray(n, jnp.float32), 1.0)
+    features = counts.astype(jnp.float32) * inverse_count(n)
     return keys, counts, features
+
+
+@partial(jax.jit, static_argnames=("nz", "na", "nr"))
+def unsorted_keys(packed, n, *, nz, na, nr):
+    """:func:`sorted_keys` without the sort, from one packed input (one transfer).
+
+    packed (3, cap) int32: the float32 bits of ``dx`` and ``dy``, then ``base``; n () int32
+    voxels in use -> (cap,) int32 keys, padding ``2**31 - 1``, and :func:`inverse_count`.
+    XLA:CPU sorts through a comparator call per comparison; the caller sorts the few thousand
+    keys with numpy instead.
+    """
+    dx = jax.lax.bitcast_convert_type(packed[0], jnp.float32)
+    dy = jax.lax.bitcast_convert_type(packed[1], jnp.float32)
+    q_steps = fraction_steps(nz * na * nr)
+    abin, afrac = _azimuth_bins(dx, dy, na)
+    q = jnp.clip(jnp.floor(afrac * q_steps).astype(jnp.int32), 0, q_steps - 1)
+    key = (packed[2] + abin * nr) * q_steps + q
+    mask = jnp.arange(packed.shape[1], dtype=jnp.int32) < n
+    return jnp.where(mask, key, jnp.iinfo(jnp.int32).max), inverse_count(n)
 
 
 @partial(jax.jit, static_argnames=("nz", "na", "nr"))
@@ -135,7 +166,14 @@ def rotated_counts(keys, shift, qfrac, *, nz, na, nr):
 def rotated_histograms(keys, n, shift, qfrac, *, nz, na, nr):
     """:func:`rotated_counts` divided by the number of voxels ``n`` (zeros when 0), float32."""
     counts = _rotated_counts(keys, shift, qfrac, nz, na, nr).astype(jnp.float32)
-    return counts / jnp.maximum(jnp.asarray(n, jnp.float32), 1.0)
+    return counts * inverse_count(n)
+
+
+@partial(jax.jit, static_argnames=("nz", "na", "nr"))
+def rotated_histograms_packed(keys, n, steps, *, nz, na, nr):
+    """:func:`rotated_histograms` with ``steps (2, n_psi) int32 = (shift, qfrac)`` in one
+    array (one transfer instead of two)."""
+    return rotated_histograms(keys, n, steps[0], steps[1], nz=nz, na=na, nr=nr)
 
 
 def _steps(psis, na, q_steps):

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from carve.grid import VoxelGrid, occupied_and_surface, surface_voxels
+from carve.grid import VoxelGrid, occupied_axes_and_surface, surface_voxels
 
 __all__ = [
     "DescriptorParams", "Descriptor", "describe", "rotate", "rotate_batch", "rotation_steps",
@@ -190,6 +190,8 @@ def describe(volume: VoxelGrid | np.ndarray, params: DescriptorParams | None = N
     Descriptor
     """
 
+    import jax
+
     from descriptor import _kernels
 
     params = DescriptorParams() if params is None else params
@@ -201,12 +203,23 @@ def describe(volume: VoxelGrid | np.ndarray, params: DescriptorParams | None = N
     n = len(base)
     cap = _capacity(n, params)
     bins = dict(nz=params.nz, na=params.na, nr=params.nr)
-    keys, counts, features = _kernels.describe_frame(
-        _pad(dx, cap, np.float32), _pad(dy, cap, np.float32), _pad(base, cap, np.int32),
-        np.int32(n), **bins)
-    counts = np.asarray(counts).astype(np.int64)
-    features = np.asarray(features)
+    # One int32 array in (the offsets as float32 bits), one small array out: each transfer
+    # between host and device costs more than the arithmetic on a few thousand voxels.
+    packed = np.zeros((3, cap), dtype=np.int32)
+    packed[0, :n] = np.asarray(dx, dtype=np.float32).view(np.int32)
+    packed[1, :n] = np.asarray(dy, dtype=np.float32).view(np.int32)
+    packed[2, :n] = base
     n_d = np.int32(n)
+    # Keys on the device (its float32 atan2 defines the azimuths), sorted and counted here:
+    # numpy sorts a few thousand int32 several times faster than XLA:CPU's comparator sort,
+    # and the counts are exact integers either way (the same as _kernels.describe_frame).
+    keys, inverse = jax.device_get(_kernels.unsorted_keys(packed, n_d, **bins))
+    keys = np.sort(keys)
+    q_steps = _kernels.fraction_steps(params.n_features)
+    counts = np.bincount(keys[:n] // q_steps, minlength=params.n_features).astype(np.int64)
+    # The device's own reciprocal: exactly what rotate() multiplies its counts by.
+    features = counts.astype(np.float32) * np.float32(inverse)
+    keys = jax.device_put(keys)
     return Descriptor(
         features=features,
         counts=counts,
@@ -227,24 +240,25 @@ def _bins_hr(hbin: np.ndarray, r2: np.ndarray, r2_edges: np.ndarray, params) -> 
 def _from_grid(grid: VoxelGrid, params: DescriptorParams):
     # Every occupied voxel (the centroid and the height extent) and which are on the surface,
     # from the occupied voxels' indices: no pass over a large, mostly empty grid.
-    idx, is_surface = occupied_and_surface(grid)
-    n = len(idx)
+    (i, j, k), _, is_surface = occupied_axes_and_surface(grid)
+    n = len(i)
     if n == 0:
         return (np.zeros(0), np.zeros(0), np.zeros(0, np.int32), np.full(3, np.nan))
-    total = idx.sum(axis=0)
-    surf = idx[is_surface]
+    total = np.array([i.sum(), j.sum(), k.sum()])
     # Offsets from the axis in units of voxel / n: exact integers.
-    dx = n * surf[:, 0] - total[0]
-    dy = n * surf[:, 1] - total[1]
-    k_low, k_high = idx[:, 2].min(), idx[:, 2].max()
+    dx = n * i[is_surface] - total[0]
+    dy = n * j[is_surface] - total[1]
+    sk = k[is_surface]
+    k_low, k_high = k.min(), k.max()
     extent = k_high - k_low + 1  # voxels, face to face
     # h = (k - k_low + 1/2) / extent, binned into nz in integer arithmetic.
-    hbin = ((2 * (surf[:, 2] - k_low) + 1) * params.nz) // (2 * extent)
-    r2 = (dx.astype(np.float64) ** 2 + dy.astype(np.float64) ** 2)
+    hbin = ((2 * (sk - k_low) + 1) * params.nz) // (2 * extent)
+    fx, fy = dx.astype(np.float64), dy.astype(np.float64)
+    r2 = fx * fx + fy * fy
     r2_edges = (params.edges() * n * extent) ** 2
     base = _bins_hr(hbin, r2, r2_edges, params)
     centroid = grid.grid_to_world[:3, :3] @ (total / n) + grid.grid_to_world[:3, 3]
-    return dx.astype(np.float64), dy.astype(np.float64), base, centroid
+    return fx, fy, base, centroid
 
 
 def _from_points(points: np.ndarray, params: DescriptorParams, voxel: float):
@@ -313,8 +327,6 @@ def rotate(descriptor: Descriptor, psis: np.ndarray) -> np.ndarray:
     -------
     (n_psi, n_features) float32
     """
-    import jax.numpy as jnp
-
     from descriptor import _kernels
 
     psis = np.atleast_1d(np.asarray(psis, dtype=np.float64))
@@ -322,8 +334,9 @@ def rotate(descriptor: Descriptor, psis: np.ndarray) -> np.ndarray:
         raise ValueError(f"psis must be a finite (n_psi,) array, got shape {psis.shape}")
     p = descriptor.params
     shift, qfrac = rotation_steps(psis, p.na, p.n_features)
-    out = _kernels.rotated_histograms(descriptor._keys, descriptor._n, jnp.asarray(shift),
-                                      jnp.asarray(qfrac), nz=p.nz, na=p.na, nr=p.nr)
+    out = _kernels.rotated_histograms_packed(descriptor._keys, descriptor._n,
+                                             np.stack([shift, qfrac]), nz=p.nz, na=p.na,
+                                             nr=p.nr)
     return np.asarray(out)
 
 

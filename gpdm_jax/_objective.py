@@ -60,11 +60,56 @@ OBS_KERNEL = ("rbf", "white")
 DYN_KERNEL = ("rbf", "linear", "white")
 
 
+def _triu_inverse(U: jax.Array, base: int = 96) -> jax.Array:
+    """Inverse of the upper-triangular ``U (n, n)`` by 2 x 2 blocks (recursion depth static).
+
+    ``[[A, C], [0, B]]^-1 = [[A^-1, -A^-1 C B^-1], [0, B^-1]]``: the work goes into plain
+    matrix products, which XLA's CPU backend runs several times faster than one triangular
+    solve with n right-hand sides (n = 350, one core: ~1 ms against ~4 ms); blocks of at most
+    ``base`` rows use a triangular solve.
+    """
+    n = U.shape[0]
+    if n <= base:
+        return solve_triangular(U, jnp.eye(n, dtype=U.dtype), lower=False)
+    h = n // 2
+    Ai, Bi = _triu_inverse(U[:h, :h], base), _triu_inverse(U[h:, h:], base)
+    upper = -((Ai @ U[:h, h:]) @ Bi)
+    return jnp.block([[Ai, upper], [jnp.zeros((n - h, h), U.dtype), Bi]])
+
+
+@jax.custom_jvp
 def _chol_logdet_quad(K: jax.Array, B: jax.Array):
-    """Cholesky of K; returns (log|K|, per-column b_k^T K^-1 b_k (p,))."""
+    """Cholesky of K; returns (log|K|, per-column b_k^T K^-1 b_k (p,)).
+
+    The value comes from the Cholesky factor and one triangular solve. The derivative is written
+    out (Rasmussen & Williams 2006, eq. 5.9) rather than traced through the Cholesky factor
+    (whose traced derivative costs two n x n triangular solves, XLA's slowest dense operation
+    here): ``d log|K| = tr(K^-1 dK)`` and ``d q_k = 2 a_k^T db_k - a_k^T dK a_k`` with
+    ``a = K^-1 B``. The GPDM objective + gradient at N = 350, D = 160 took about half the time
+    (one core, measured). The gradient needs the whole K^-1 (every entry of dK/dX contributes);
+    it is formed from the Cholesky factor as ``U^-1 U^-T`` (``U = L^T``), never used to solve
+    for the value.
+    """
     L = jnp.linalg.cholesky(K)
     Z = solve_triangular(L, B, lower=True)
     return 2.0 * jnp.sum(jnp.log(jnp.diag(L))), jnp.sum(Z * Z, axis=0)
+
+
+@_chol_logdet_quad.defjvp
+def _chol_logdet_quad_jvp(primals, tangents):
+    K, B = primals
+    dK, dB = tangents
+    L = jnp.linalg.cholesky(K)
+    Z = solve_triangular(L, B, lower=True)
+    # K^-1 = U^-1 U^-T with U = L^T; products in the A @ B and A @ B.T forms, which XLA's CPU
+    # dot runs 2-3x faster than A.T @ B.
+    Ui = _triu_inverse(L.T)
+    Kinv = Ui @ Ui.T
+    A = Ui @ Z  # K^-1 B
+    out = (2.0 * jnp.sum(jnp.log(jnp.diag(L))), jnp.sum(Z * Z, axis=0))
+    d_logdet = jnp.sum(Kinv * dK)
+    d_q = 2.0 * jnp.sum(A * dB, axis=0) - jnp.sum(A * (dK @ A), axis=0)
+    return out, (d_logdet, d_q)
 
 
 def closed_form_w(q: jax.Array, n: int, kappa2) -> jax.Array:
@@ -170,10 +215,13 @@ def fit_objective(y: dict, args: dict):
 
     ``y`` has ``X``, ``obs``, ``dyn`` and optionally ``log_w``; ``args["fixed_obs"]`` holds any
     observation hyperparameters held fixed (Wang's REMOVE_REDUNDANT_SCALE fixes the RBF
-    variance, which the scales w make redundant).
+    variance, which the scales w make redundant). Returns ``(value, terms)``: the terms of
+    :func:`gpdm_terms` ride along as the solver's auxiliary output, so the fit reports them at
+    the final point without compiling a second function.
     """
-    f = neg_log_posterior(*objective_args(y, args, y.get("log_w")))
-    return f, None
+    terms = gpdm_terms(*objective_args(y, args, y.get("log_w")))
+    f = sum(v for k, v in terms.items() if k != "w")
+    return f, {k: jnp.asarray(v, dtype=jnp.float64) for k, v in terms.items()}
 
 
 neg_log_posterior_jit = jax.jit(neg_log_posterior)

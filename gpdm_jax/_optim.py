@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
 __all__ = ["OPTIMISERS", "MinimiseResult", "make_solver", "minimise"]
@@ -75,6 +76,8 @@ class MinimiseResult:
         Accepted steps.
     n_evals : int
         Objective-and-gradient evaluations (solver steps).
+    aux : pytree or None
+        The objective's auxiliary output at ``y``.
     converged : bool
         The solver's own termination test fired before the budget ran out.
     compile_s, run_s : float
@@ -85,9 +88,20 @@ class MinimiseResult:
     history: np.ndarray
     n_iter: int
     n_evals: int
+    aux: Any
     converged: bool
     compile_s: float
     run_s: float
+
+
+class _Flat(eqx.Module):
+    """``fn`` on the flat vector of its pytree argument (hashable: part of the cache key)."""
+
+    fn: Callable = eqx.field(static=True)
+    unravel: Callable = eqx.field(static=True)
+
+    def __call__(self, v, args):
+        return self.fn(self.unravel(v), args)
 
 
 _CACHE: dict[Any, Any] = {}
@@ -101,11 +115,19 @@ def _shape_key(tree: Any) -> Any:
 
 
 def _compiled(solver, fn, chunk: int, y, args):
-    """Compiled (init, chunk) for this solver / objective / shapes, and the compile seconds."""
+    """Compiled (init, chunk, unravel) for this solver / objective / shapes, and compile seconds.
+
+    The solver works on one flat vector ``v`` (``unravel(v)`` is the pytree ``fn`` takes): its
+    per-leaf updates (history, dot products, norms) then compile to a handful of XLA ops instead
+    of one set per pytree leaf, which cuts the compile time of the step; the arithmetic is the
+    same.
+    """
     key = (solver, fn, chunk, _shape_key(y), _shape_key(args))
     if key in _CACHE:
         return _CACHE[key], 0.0
-    f_struct = jax.ShapeDtypeStruct((), jnp.float64)
+    y, unravel = ravel_pytree(y)
+    fn = _Flat(fn, unravel)
+    f_struct, aux_struct = jax.eval_shape(fn, y, args)
 
     # The solver state holds non-array leaves (lineax operators closing over jaxprs) that cannot
     # cross a jit boundary, so only its array part travels between chunks; each traced function
@@ -113,7 +135,7 @@ def _compiled(solver, fn, chunk: int, y, args):
     # partition and relies on the static part being unchanged by ``step``).
     def static_state(y, args):
         return eqx.partition(
-            solver.init(fn, y, args, _OPTIONS, f_struct, None, _TAGS), eqx.is_array
+            solver.init(fn, y, args, _OPTIONS, f_struct, aux_struct, _TAGS), eqx.is_array
         )
 
     def init(y, args):
@@ -146,19 +168,19 @@ def _compiled(solver, fn, chunk: int, y, args):
         (y, dyn, done), (fs, accepted, stepped) = jax.lax.scan(
             body, (y, dyn, done), jnp.arange(chunk)
         )
-        return y, dyn, done, fs, accepted, stepped
+        return y, dyn, done, fs, accepted, stepped, eqx.combine(dyn, static).aux
 
     t0 = time.perf_counter()
     init_c = jax.jit(init).lower(y, args).compile()
     dyn0 = init_c(y, args)
     chunk_c = jax.jit(run_chunk).lower(y, dyn0, jnp.array(False), jnp.int32(chunk), args).compile()
     compile_s = time.perf_counter() - t0
-    _CACHE[key] = (init_c, chunk_c)
-    return (init_c, chunk_c), compile_s
+    _CACHE[key] = (init_c, chunk_c, unravel)
+    return _CACHE[key], compile_s
 
 
 def minimise(
-    fn: Callable[[Any, Any], tuple[jax.Array, None]],
+    fn: Callable[[Any, Any], tuple[jax.Array, Any]],
     y0: Any,
     args: Any,
     *,
@@ -170,13 +192,14 @@ def minimise(
     progress: bool = True,
     desc: str = "fit",
 ) -> MinimiseResult:
-    """Minimise ``fn(y, args) -> (scalar, None)`` from ``y0`` with an optimistix solver.
+    """Minimise ``fn(y, args) -> (scalar, aux)`` from ``y0`` with an optimistix solver.
 
     Parameters
     ----------
     fn : callable
         Pure, module-level (its identity is part of the compile cache key) objective returning
-        ``(value, None)``; differentiated by optimistix with ``jax`` autodiff.
+        ``(value, aux)`` (aux a pytree of arrays or None); differentiated by optimistix with
+        ``jax`` autodiff.
     y0 : pytree of float64 arrays
     args : pytree of arrays passed through to ``fn``
     optimiser : str
@@ -192,17 +215,18 @@ def minimise(
         raise ValueError(f"max_iters must be >= 1, got {max_iters}")
     solver = make_solver(optimiser, rtol=rtol, atol=atol)
     chunk = int(min(chunk, max_iters))
-    (init_c, chunk_c), compile_s = _compiled(solver, fn, chunk, y0, args)
+    (init_c, chunk_c, unravel), compile_s = _compiled(solver, fn, chunk, y0, args)
+    v0 = ravel_pytree(y0)[0]
     t0 = time.perf_counter()
-    state = init_c(y0, args)
-    y, done = y0, jnp.array(False)
+    state = init_c(v0, args)
+    y, done, aux = v0, jnp.array(False), None
     history: list[float] = []
     n_evals = 0
     bar = tqdm(total=max_iters, desc=desc, disable=not progress, leave=False)
     try:
         while n_evals < max_iters and not bool(done):
             limit = jnp.int32(min(chunk, max_iters - n_evals))
-            y, state, done, fs, accepted, stepped = chunk_c(y, state, done, limit, args)
+            y, state, done, fs, accepted, stepped, aux = chunk_c(y, state, done, limit, args)
             fs, accepted = np.asarray(fs), np.asarray(accepted)
             history.extend(float(f) for f in fs[accepted])
             n_evals += int(np.sum(np.asarray(stepped)))
@@ -214,10 +238,11 @@ def minimise(
     run_s = time.perf_counter() - t0
     hist = np.asarray(history, dtype=np.float64)
     return MinimiseResult(
-        y=y,
+        y=unravel(y),
         history=hist,
         n_iter=max(len(history) - 1, 0),
         n_evals=n_evals,
+        aux=aux,
         converged=bool(done),
         compile_s=compile_s,
         run_s=run_s,

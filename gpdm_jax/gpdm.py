@@ -349,7 +349,7 @@ class GPDM:
             desc="GPDM",
         )
         y = res.y
-        terms = _objective.gpdm_terms_jit(*_objective.objective_args(y, args, y.get("log_w")))
+        terms = res.aux  # gpdm_terms at res.y, from the solver (no second compile)
         self.latent_ = np.asarray(y["X"])
         self.obs_params_ = {k: float(v) for k, v in {**args["fixed_obs"], **y["obs"]}.items()}
         self.dyn_params_ = {k: float(v) for k, v in y["dyn"].items()}

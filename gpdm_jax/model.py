@@ -34,7 +34,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from gpdm_jax.gp import GPPosterior, GPRegression, predict
+from gpdm_jax.gp import GPPosterior, GPRegression, make_posterior, predict
 from gpdm_jax.gpdm import GPDM, GPDMPosterior
 from gpdm_jax.kernels import KERNEL_PARTS
 from gpdm_jax.poses import PosePCA, PosePCAState
@@ -266,6 +266,8 @@ def fit_model(
     dyn_noise_floor: float = 1e-4,
     backmap_noise: float = 0.5,
     pose_noise: float = 0.3,
+    backmap_extra: tuple[Any, Any] | None = None,
+    backmap_fit_points: int = 600,
 ) -> Model:
     """Fit every learned stage from arrays.
 
@@ -305,6 +307,15 @@ def fit_model(
         on descriptors of *other* performers that over-fits badly (measured on a simulated
         chicken dance, train subject 18 / test subject 19: pose error at the true heading
         17.6 deg with the free noise, 10.5 deg with these floors, 15.2 deg for the mean pose).
+    backmap_extra : (V_extra (m, D), index (m,) int) or None
+        More inputs of the back-mapping GP only (augmentation, :mod:`studio.augment`): row
+        ``i`` is a descriptor of training frame ``index[i]`` (a row of the concatenated
+        ``descriptors``) seen on another body, mapped to that frame's latent point. The GPDM
+        is fitted on ``descriptors`` alone.
+    backmap_fit_points : int
+        The back-mapping GP's hyperparameters are fitted on at most this many of its inputs
+        (a seeded subsample when there are more: the cost of each evaluation grows as the cube
+        of the count), then the GP is conditioned on all of them.
 
     Returns
     -------
@@ -328,6 +339,7 @@ def fit_model(
     lengths = [v.shape[0] for v in Vs]
     segments = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     V, A = np.concatenate(Vs), np.concatenate(As)
+    extra = None if backmap_extra is None else _check_extra(backmap_extra, V)
     stages: dict[str, dict] = {}
 
     gpdm = GPDM(
@@ -353,6 +365,13 @@ def fit_model(
     X = gpdm.latent_
 
     t0 = time.perf_counter()
+    V_map, X_map = V, X
+    if extra is not None:
+        V_map, X_map = np.concatenate([V, extra[0]]), np.concatenate([X, X[extra[1]]])
+    fit_rows = np.arange(len(V_map))
+    if len(V_map) > backmap_fit_points:
+        fit_rows = np.sort(np.random.default_rng([seed, 3]).choice(
+            len(V_map), backmap_fit_points, replace=False))
     backmap = GPRegression(
         ("rbf", "white"),
         optimiser=gp_optimiser,
@@ -360,8 +379,13 @@ def fit_model(
         noise_floor=backmap_noise * float(np.mean(np.var(X, axis=0))),
         seed=seed,
         progress=progress,
-    ).fit(V, X)
+    ).fit(V_map[fit_rows], X_map[fit_rows])
+    backmap_posterior = backmap.posterior()
+    if len(fit_rows) < len(V_map):
+        backmap_posterior = make_posterior(("rbf", "white"), backmap.params_, V_map, X_map,
+                                           y_mean=X_map.mean(axis=0), jitter=backmap.jitter)
     stages["backmap"] = _gp_stage(backmap, time.perf_counter() - t0)
+    stages["backmap"].update(points=len(V_map), fit_points=len(fit_rows))
 
     pca = PosePCA(pose_variance).fit(A)
     ratio = pca.explained_variance_ratio_
@@ -400,11 +424,24 @@ def fit_model(
     meta = json.loads(json.dumps(meta, allow_nan=False))
     return Model(
         gpdm=gpdm.posterior(),
-        backmap=backmap.posterior(),
+        backmap=backmap_posterior,
         pose_pca=pca.state_,
         pose_gp=pose_gp.posterior(),
         metadata=meta,
     )
+
+
+def _check_extra(backmap_extra, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    V_extra = np.asarray(backmap_extra[0], dtype=np.float64)
+    index = np.asarray(backmap_extra[1], dtype=np.int64)
+    if V_extra.ndim != 2 or V_extra.shape[1] != V.shape[1] or index.shape != (len(V_extra),):
+        raise ValueError(f"backmap_extra must be (m, {V.shape[1]}) descriptors and (m,) "
+                         f"indices; got {V_extra.shape} and {index.shape}")
+    if index.size and (index.min() < 0 or index.max() >= len(V)):
+        raise ValueError(f"backmap_extra indices must lie in [0, {len(V)})")
+    if not np.all(np.isfinite(V_extra)):
+        raise ValueError("backmap_extra descriptors must be finite")
+    return V_extra, index
 
 
 def _gp_stage(gp: GPRegression, wall_s: float) -> dict:

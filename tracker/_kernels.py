@@ -10,6 +10,7 @@ of the weights.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import partial
 
 import jax
@@ -27,6 +28,12 @@ __all__ = [
     "multinomial",
     "residual",
     "SCHEMES",
+    "MeanGP",
+    "mean_gp",
+    "gp_mean",
+    "VarianceGP",
+    "variance_gp",
+    "gp_variance",
 ]
 
 
@@ -176,3 +183,80 @@ SCHEMES = {
     "multinomial": multinomial,
     "residual": residual,
 }
+
+
+# --- GP means for the tracking step ----------------------------------------------------------
+
+
+@partial(jax.tree_util.register_dataclass, data_fields=["params", "X", "alpha", "y_mean"],
+         meta_fields=["kernel"])
+@dataclass(frozen=True)
+class MeanGP:
+    """What a GP's predictive mean needs, in the tracker's working precision (a pytree).
+
+    Learning stays in float64 (:mod:`gpdm_jax`); per frame the tracker only needs means, ``k(x,
+    X) @ alpha + y_mean``, whose float32 error (~1e-7 relative) is far below the particle
+    noise, at half the memory traffic of float64.
+    """
+
+    kernel: tuple[str, ...]
+    params: dict
+    X: jax.Array
+    alpha: jax.Array
+    y_mean: jax.Array
+
+
+def mean_gp(posterior, dtype=jnp.float32) -> MeanGP:
+    """A :class:`MeanGP` from a :class:`gpdm_jax.gp.GPPosterior`, cast to ``dtype``."""
+    cast = partial(jnp.asarray, dtype=dtype)
+    return MeanGP(tuple(posterior.kernel), jax.tree.map(cast, posterior.params),
+                  cast(posterior.X), cast(posterior.alpha), cast(posterior.y_mean))
+
+
+def gp_mean(gp: MeanGP, Xnew: jax.Array) -> jax.Array:
+    """Predictive mean ``(m, p)`` at ``Xnew (m, q)`` (computed in ``gp.X``'s dtype)."""
+    from gpdm_jax.kernels import kernel_matrix
+
+    Xnew = Xnew.astype(gp.X.dtype)
+    return kernel_matrix(gp.kernel, gp.params, Xnew, gp.X) @ gp.alpha + gp.y_mean
+
+
+@partial(jax.tree_util.register_dataclass, data_fields=["params", "X", "K_inv"],
+         meta_fields=["kernel"])
+@dataclass(frozen=True)
+class VarianceGP:
+    """What a GP's predictive (latent-function) variance needs, as plain matrix products.
+
+    ``K_inv`` is formed once, in float64, from the posterior's Cholesky factor: per frame the
+    variance is ``k(x, x) - k(x, X) K^-1 k(X, x)``, with no triangular solve inside the
+    tracking loop (a LAPACK custom call inside ``lax.scan`` under ``vmap`` hung XLA:CPU in
+    batch evaluation).
+    """
+
+    kernel: tuple[str, ...]
+    params: dict
+    X: jax.Array
+    K_inv: jax.Array
+
+
+def variance_gp(posterior) -> VarianceGP:
+    """A float64 :class:`VarianceGP` from a :class:`gpdm_jax.gp.GPPosterior`."""
+    import numpy as np
+    import scipy.linalg
+
+    L = np.asarray(posterior.L, np.float64)
+    L_inv = scipy.linalg.solve_triangular(L, np.eye(len(L)), lower=True)
+    f64 = partial(jnp.asarray, dtype=jnp.float64)
+    return VarianceGP(tuple(posterior.kernel), jax.tree.map(f64, posterior.params),
+                      f64(posterior.X), f64(L_inv.T @ L_inv))
+
+
+def gp_variance(gp: VarianceGP, Xnew: jax.Array) -> jax.Array:
+    """Latent-function predictive variance ``(m,)`` at ``Xnew (m, q)`` (float64)."""
+    from gpdm_jax.kernels import kernel_diag, kernel_matrix
+
+    Xnew = Xnew.astype(jnp.float64)
+    Ks = kernel_matrix(gp.kernel, gp.params, Xnew, gp.X)
+    signal = tuple(p for p in gp.kernel if p != "white")
+    prior = kernel_diag(signal, gp.params, Xnew) if signal else jnp.zeros(Xnew.shape[0])
+    return jnp.maximum(prior - jnp.sum((Ks @ gp.K_inv) * Ks, axis=1), 0.0)

@@ -13,6 +13,7 @@ traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -226,6 +227,9 @@ def _add_train(sub) -> None:
     p.add_argument("--bins", type=_bins, default=(5, 16, 2), help="descriptor bins NZ,NA,NR")
     p.add_argument("--max-missing", type=int, default=0,
                    help="a voxel may fall outside this many silhouettes (noisy masks)")
+    p.add_argument("--augment", type=int, default=None, metavar="K",
+                   help="render each capture's ground truth on K random bodies in other clothes "
+                        "too, for the back-mapping (default 4; 0: off)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(run=_run_train)
 
@@ -233,12 +237,15 @@ def _add_train(sub) -> None:
 def _run_train(args) -> int:
     if args.out.suffix.lower() != ".npz":
         raise ValueError(f"{args.out}: the model file must end in .npz")
-    from tracker.training import train
+    from tracker.training import DEFAULT_AUGMENT, train
 
+    augment = DEFAULT_AUGMENT if args.augment is None else args.augment
+    if augment < 0:
+        raise ValueError(f"--augment must be >= 0, got {augment}")
     model = train(args.captures, latent_dim=args.latent_dim, balanced=not args.unbalanced,
                   max_iters=args.iterations, optimiser=args.optimiser, seed=args.seed,
                   voxel=args.voxel, bins=args.bins, max_missing=args.max_missing,
-                  progress=True)
+                  augment=augment, progress=True)
     model.save(args.out)
     print(model.summary())
     print(f"wrote {args.out}")
@@ -318,8 +325,34 @@ def _run_demo(args) -> int:
     return EXIT_OK
 
 
+# --- bench ---------------------------------------------------------------------------------
+
+
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="benchmark volpose against the seed method and baselines "
+                                     "(accuracy, ablations)")
+    p.add_argument("suites", nargs="*", metavar="SUITE",
+                   help="suites to run (benchmarks.bench.SUITES): accuracy (every method on "
+                        "the train/test protocol), ablations (particles, descriptor "
+                        "resolution, latent dimension); default all")
+    p.add_argument("--quick", action="store_true",
+                   help="a small run: one dance, one test subject, tiny ablations")
+    p.add_argument("--out", type=Path, default=Path("volpose-bench"),
+                   help="output folder (default volpose-bench); complete captures already in "
+                        "it are reused")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulator, fits, trackers")
+    p.set_defaults(run=_run_bench)
+
+
+def _run_bench(args) -> int:
+    from benchmarks.bench import run_from_args
+
+    run_from_args(args)
+    return EXIT_OK
+
+
 _VERBS: tuple[Callable, ...] = (_add_synth, _add_eval, _add_carve, _add_describe, _add_train,
-                                _add_track, _add_demo)
+                                _add_track, _add_demo, _add_bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -333,8 +366,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _single_threaded_kernels() -> None:
+    """Default the CPU kernels to one thread each, unless the user chose (read once, when JAX
+    starts, so only before it is imported).
+
+    Measured on the 2-core machine: with XLA's and OpenBLAS's thread pools the GPDM fit took
+    227 s with the pools against 12 s single-threaded under load (per objective evaluation,
+    median 84 against 34 ms, best 30 against 22 ms), and 2 cm carving 5.2 against 3.3 ms under
+    load (benchmarks/gpdm.py, benchmarks/carving.py): the small dense algebra of volpose
+    loses more to synchronisation than it gains from a second thread. Set ``XLA_FLAGS`` /
+    ``OPENBLAS_NUM_THREADS`` to override.
+    """
+    if "jax" in sys.modules:
+        return
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``volpose`` command; returns the exit code."""
+    _single_threaded_kernels()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -139,6 +139,8 @@ class DemoSettings:
         GPDM optimiser budget.
     n_particles : int or None
         Particles of the tracker (None: ``TrackingParams()``'s default).
+    augment : int or None
+        Augmentation bodies of training (:mod:`studio.augment`; None: ``train``'s default).
     strip_view : int
         Camera of the skeleton strip figure.
     strip_count : int
@@ -152,6 +154,7 @@ class DemoSettings:
     noise: str = "none"
     max_iters: int = 300
     n_particles: int | None = None
+    augment: int | None = None
     strip_view: int = 0
     strip_count: int = 6
 
@@ -544,10 +547,11 @@ def _run_dance(run: _Run, dance: Dance, *, progress: bool) -> None:
     run.stage(f"{dance.name}: synthesise training capture ({_n(dance.train_frames)} frames)", t0)
 
     t0 = time.perf_counter()
+    extra = {} if s.augment is None else {"augment": s.augment}
     model: Model = train([train_dir], max_iters=s.max_iters, seed=run.seed, voxel=s.voxel,
-                         progress=progress)
+                         progress=progress, **extra)
     model.save(folder / "model.npz")
-    run.stage(f"{dance.name}: train (carve, describe, fit GPDM + GPs)", t0)
+    run.stage(f"{dance.name}: train (carve, describe, augment, fit GPDM + GPs)", t0)
     train_truth = open_capture(train_dir).ground_truth()
 
     params = TrackingParams() if s.n_particles is None else TrackingParams(

@@ -133,7 +133,7 @@ def _is_number(value) -> bool:
 
 
 @partial(jax.tree_util.register_dataclass,
-         data_fields=["resample_threshold", "reinit_log_likelihood"],
+         data_fields=["resample_threshold", "reinit_log_likelihood", "reinit_after_gap"],
          meta_fields=["scheme", "dtype"])
 @dataclass(frozen=True)
 class FilterParams:
@@ -151,6 +151,11 @@ class FilterParams:
         Re-initialise (with the model's ``reinit``) when the best particle's log-likelihood is
         below this, i.e. when every particle explains the frame badly. ``-inf`` (default):
         only when no particle has a finite log-likelihood.
+    reinit_after_gap : int
+        On the first valid frame after at least this many consecutive frames without an
+        estimate (the person left the box and came back, perhaps elsewhere in the motion or
+        turned), also draw fresh particles with ``reinit`` and keep them if their best
+        log-likelihood beats the propagated particles' best. 0 (default): never.
     scheme : {"systematic", "stratified", "multinomial", "residual"}
         Resampling scheme (:mod:`tracker.resampling`).
     dtype : {"float32", "float64"}
@@ -159,6 +164,7 @@ class FilterParams:
 
     resample_threshold: float = 0.5
     reinit_log_likelihood: float = -math.inf
+    reinit_after_gap: int = 0
     scheme: str = "systematic"
     dtype: str = "float32"
 
@@ -168,6 +174,8 @@ class FilterParams:
             raise ValueError(f"resample_threshold must be in [0, 1], got {r}")
         if _is_number(self.reinit_log_likelihood) and math.isnan(self.reinit_log_likelihood):
             raise ValueError("reinit_log_likelihood must be a number or -inf, got nan")
+        if _is_number(self.reinit_after_gap) and self.reinit_after_gap < 0:
+            raise ValueError(f"reinit_after_gap must be >= 0, got {self.reinit_after_gap}")
         if self.scheme not in _kernels.SCHEMES:
             raise ValueError(
                 f"unknown resampling scheme {self.scheme!r}; use one of "
@@ -178,7 +186,8 @@ class FilterParams:
 
 
 @partial(jax.tree_util.register_dataclass,
-         data_fields=["particles", "log_weights", "ess", "frame", "aux"], meta_fields=[])
+         data_fields=["particles", "log_weights", "ess", "frame", "missed", "aux"],
+         meta_fields=[])
 @dataclass(frozen=True)
 class FilterState:
     """The filter's belief after a frame (a pytree: it goes through jit, scan and vmap).
@@ -192,6 +201,9 @@ class FilterState:
         Effective sample size of ``log_weights``.
     frame : () int32
         Frames processed so far (folded into the step's key).
+    missed : () int32
+        Consecutive frames without an estimate up to now (see
+        ``FilterParams.reinit_after_gap``).
     aux : pytree
         The model's per-frame memory (see :class:`TrackingModel`), ``()`` when unused.
     """
@@ -200,6 +212,7 @@ class FilterState:
     log_weights: jax.Array
     ess: jax.Array
     frame: jax.Array
+    missed: jax.Array
     aux: PyTree = ()
 
     @property
@@ -323,7 +336,11 @@ def _step(pf: ParticleFilter, state: FilterState, observation, valid, key):
     max_ll = jnp.max(log_lik)
 
     if reinit is not None:
-        collapse = valid & (~jnp.isfinite(max_ll) | (max_ll < cfg.reinit_log_likelihood))
+        lost = valid & (~jnp.isfinite(max_ll) | (max_ll < cfg.reinit_log_likelihood))
+        # Back after a gap: fresh particles compete with the propagated ones (the person may
+        # have come back where the dynamics expect, or elsewhere, or turned).
+        back = valid & (cfg.reinit_after_gap > 0) & (state.missed >= cfg.reinit_after_gap)
+        collapse = lost | back
 
         def restart(_):
             fresh, fresh_aux = reinit(params, observation, state.aux, k_reinit)
@@ -332,7 +349,7 @@ def _step(pf: ParticleFilter, state: FilterState, observation, valid, key):
             fresh_ll, fresh_aux = weigh(fresh, fresh_aux)
             # A frame that defeats reinit too (no finite likelihood: e.g. a corrupt observation)
             # keeps the old belief rather than adopting particles that may be NaN.
-            ok = jnp.isfinite(jnp.max(fresh_ll))
+            ok = jnp.isfinite(jnp.max(fresh_ll)) & (lost | (jnp.max(fresh_ll) > max_ll))
             pick = lambda a, b: jax.tree.map(lambda u, v: jnp.where(ok, u, v), a, b)  # noqa: E731
             return (pick(fresh, particles), pick(fresh_ll, log_lik), pick(fresh_aux, aux),
                     pick(jnp.full((n,), -math.log(n), dtype), lw_prior), ok)
@@ -366,6 +383,7 @@ def _step(pf: ParticleFilter, state: FilterState, observation, valid, key):
         log_weights=jnp.where(resampled, jnp.full((n,), -math.log(n), dtype), lw_post),
         ess=jnp.where(resampled, jnp.asarray(n, dtype), ess_post),
         frame=state.frame + 1,
+        missed=jnp.where(informative, 0, state.missed + 1).astype(jnp.int32),
         aux=aux,
     )
     estimate = Estimate(
@@ -391,6 +409,13 @@ def _run(pf, state, observations, valid, key):
 
 
 _step_jit = jax.jit(_step)
+
+
+# The model is static (hashable): one compilation per model and shapes. (``jax.jit`` of the
+# bound method would be a new function, and a new compilation, at every call.)
+@partial(jax.jit, static_argnums=0)
+def _reinit_jit(model, params, observation, aux, key):
+    return model.reinit(params, observation, aux, key)
 _run_jit = jax.jit(_run)
 
 
@@ -507,7 +532,8 @@ class ParticleFilter:
                 raise ValueError("log_weights must have at least one finite entry")
             lw = _kernels.normalise_log_weights(lw)[0]
         return FilterState(particles=particles, log_weights=lw, ess=_kernels.ess(lw),
-                           frame=jnp.zeros((), jnp.int32), aux=jax.tree.map(jnp.asarray, aux))
+                           frame=jnp.zeros((), jnp.int32), missed=jnp.zeros((), jnp.int32),
+                           aux=jax.tree.map(jnp.asarray, aux))
 
     def init_from_observation(self, observation: PyTree, key, *, aux: PyTree = ()) -> FilterState:
         """The belief drawn by the model's ``reinit`` from one observation (e.g. the first frame).
@@ -523,7 +549,7 @@ class ParticleFilter:
         reinit = getattr(self.model, "reinit", None)
         if reinit is None:
             raise ValueError("the model has no reinit; build the initial particles and call init")
-        particles, aux = jax.jit(reinit)(self.params, observation, aux, _as_key(key))
+        particles, aux = _reinit_jit(self.model, self.params, observation, aux, _as_key(key))
         return self.init(particles, aux=aux)
 
     def step(self, state: FilterState, observation: PyTree, valid, key) -> tuple[

@@ -38,6 +38,7 @@ import numpy as np
 from gpdm_jax.gp import predict
 from gpdm_jax.model import Model
 from tracker import filter as pf_mod
+from tracker._kernels import MeanGP, gp_mean, mean_gp, variance_gp
 from tracker.filter import FilterParams, FilterState, ParticleFilter
 from tracker.output import PoseEstimates
 from tracker.volume_model import (
@@ -59,6 +60,8 @@ __all__ = [
     "track_capture",
 ]
 
+#: Ways to turn the particle cloud into a pose (:attr:`TrackingParams.pose_estimate`).
+POSE_ESTIMATES = ("particles", "mean")
 #: A hull with fewer surface voxels than this is degenerate: the frame has no estimate.
 MIN_SURFACE_VOXELS = 50
 #: Frames closer than this in time are not "other moments" when scaling the descriptor term.
@@ -99,13 +102,29 @@ class TrackingParams:
         Spread of re-initialised particles, in the same units.
     reinit_log_likelihood : float
         Re-initialise when the best particle's log-weight falls below this (the person was
-        lost, or came back after a gap).
+        lost).
+    reinit_after_gap : int
+        Re-initialise on the first usable frame after this many or more frames without one
+        (the person left the box and came back, perhaps turned), if the fresh particles explain
+        the frame better than the propagated ones (default 5, 0: never).
     resample_threshold : float
         Resample when ESS < threshold * n_particles.
     heading_term : {"nearest", "variance"}
         Second term of the particle weights (:mod:`tracker.volume_model`): the distance of the
         turned descriptor to the nearest training descriptor (default), or the seed's GPDM
         observation variance.
+    front_back : bool
+        ``"window"`` only: half of the ``n_psi`` candidates around the previous heading, half
+        around its opposite, with a two-state HMM on which side is right
+        (:mod:`tracker.volume_model`; default True). False: the seed's single window.
+    switch_prob : float
+        The HMM's probability per frame that the side changes (default 0.02).
+    pose_estimate : {"particles", "mean"}
+        ``"particles"`` (default): the weighted mean over the particles of each particle's
+        regressed pose latent (the posterior mean of the pose); ``"mean"``: the pose regressed
+        from the weighted mean of the particles (the seed). Measured on the demo's captures
+        (train one performer, test another as three presets, 300 frames each): salsa 19.3 ->
+        17.4 degrees mean RMS, chicken 12.5 -> 12.6.
     """
 
     n_particles: int = 200
@@ -123,8 +142,12 @@ class TrackingParams:
     dynamics_noise: float = 1.5
     reinit_noise: float = 0.5
     reinit_log_likelihood: float = -30.0
+    reinit_after_gap: int = 5
     resample_threshold: float = 0.5
     heading_term: str = "nearest"
+    front_back: bool = True
+    switch_prob: float = 0.02
+    pose_estimate: str = "particles"
 
     def __post_init__(self) -> None:
         checks = [
@@ -139,15 +162,22 @@ class TrackingParams:
             (self.nu_scale > 0 and self.w_scale > 0, "nu_scale and w_scale must be positive"),
             (self.dynamics_noise >= 0 and self.reinit_noise >= 0, "noise must be >= 0"),
             (0 <= self.resample_threshold <= 1, "resample_threshold must be in [0, 1]"),
+            (self.reinit_after_gap >= 0, "reinit_after_gap must be >= 0"),
+            (0 < self.switch_prob < 0.5, "switch_prob must be in (0, 0.5)"),
+            (self.pose_estimate in POSE_ESTIMATES,
+             f"pose_estimate must be one of {POSE_ESTIMATES}"),
         ]
         for ok, message in checks:
             if not ok:
                 raise ValueError(f"TrackingParams: {message}")
 
     def psi_offsets(self) -> tuple[float, ...]:
-        if self.n_psi == 1:
+        """Candidates relative to the previous heading (with ``front_back``: of each side, half
+        of ``n_psi``)."""
+        n = max(1, self.n_psi // 2) if self.front_back else self.n_psi
+        if n == 1:
             return (0.0,)
-        return tuple(float(v) for v in np.linspace(-self.psi_window, self.psi_window, self.n_psi))
+        return tuple(float(v) for v in np.linspace(-self.psi_window, self.psi_window, n))
 
 
 @partial(jax.tree_util.register_dataclass,
@@ -215,10 +245,12 @@ def make_params(model: Model, params: TrackingParams) -> dict:
     keep[starts[1:] - 1] = False  # no step across a sequence boundary
     s2 = float(np.mean(np.sum(steps[keep] ** 2, axis=1))) if keep.any() else 1.0
     s = math.sqrt(max(s2, 1e-12))
-    train_V = np.asarray(model.backmap.X)  # the back-mapping GP's inputs: training descriptors
+    # The back-mapping GP's inputs: the training descriptors, then any augmentation bodies'.
+    train_V = np.asarray(model.backmap.X)
     if params.heading_term == "nearest":
-        d2 = np.sum((train_V[:, None, :] - train_V[None, :, :]) ** 2, axis=-1)
-        idx = np.arange(len(train_V))
+        real = train_V[:len(X)]  # one body: "other moments" are frames apart in time
+        d2 = np.sum((real[:, None, :] - real[None, :, :]) ** 2, axis=-1)
+        idx = np.arange(len(real))
         d2[np.abs(idx[:, None] - idx[None, :]) < NEAR_GAP] = np.inf
         finite = np.isfinite(d2).any(axis=1)
         e0 = float(np.median(d2.min(axis=1)[finite])) if finite.any() else 1.0
@@ -229,9 +261,11 @@ def make_params(model: Model, params: TrackingParams) -> dict:
     e0 = e0 if e0 > 0 else 1.0
     f64 = partial(jnp.asarray, dtype=jnp.float64)
     return {
-        "gpdm": model.gpdm,
-        "backmap": model.backmap,
-        "train_V": f64(train_V),
+        "obs_var": variance_gp(model.gpdm.observation),  # float64: the seed's variance term
+        # Per-frame means in float32 (tracker._kernels.MeanGP).
+        "dyn32": mean_gp(model.gpdm.dynamics),
+        "backmap32": mean_gp(model.backmap),
+        "train_V32": jnp.asarray(train_V, jnp.float32),
         "nu": f64(2.0 * params.nu_scale * s2),
         "w": f64(params.w_scale * e0),
         "dyn_sigma": f64(params.dynamics_noise * s / math.sqrt(X.shape[1])),
@@ -275,12 +309,36 @@ def stack_observations(observations: list[VolumeObservation]) -> VolumeObservati
                              jnp.stack([jnp.asarray(o.n, jnp.int32) for o in observations]))
 
 
-def _pose_from_latent(pose_gp, mean, components, x):
-    """Latent ``(q,)`` -> joint angles ``(c,)``: GP mean, inverse PCA, atan2 of (cos, sin)."""
-    z = predict(pose_gp, x[None, :].astype(jnp.float64))[0][0]
-    f = z @ components + mean
+@partial(jax.tree_util.register_dataclass, data_fields=["gp", "gp32", "mean", "components"],
+         meta_fields=["average"])
+@dataclass(frozen=True)
+class _PoseArgs:
+    """The pose regression's arrays, and (static) whether to average over the particles."""
+
+    gp: Any
+    gp32: MeanGP
+    mean: jax.Array
+    components: jax.Array
+    average: bool = True
+
+
+def _angles(args: _PoseArgs, z):
+    """Pose latent ``(k,)`` -> joint angles ``(c,)``: inverse PCA, atan2 of (cos, sin)."""
+    f = z @ args.components + args.mean
     c = f.shape[0] // 2
     return jnp.arctan2(f[c:], f[:c])
+
+
+def _pose_from_latent(args: _PoseArgs, x):
+    """Latent ``(q,)`` -> joint angles ``(c,)`` through the GP mean."""
+    return _angles(args, predict(args.gp, x[None, :].astype(jnp.float64))[0][0])
+
+
+def _pose_from_particles(args: _PoseArgs, particles, log_weights):
+    """The posterior mean of the pose latent over weighted particles ``(n, q)`` -> angles."""
+    w = jnp.exp(log_weights - jax.nn.logsumexp(log_weights)).astype(jnp.float32)
+    z = jnp.tensordot(w, gp_mean(args.gp32, particles), axes=1)
+    return _angles(args, z.astype(jnp.float64))
 
 
 def _frame(pose, q: int, est: pf_mod.Estimate) -> FrameEstimate:
@@ -310,7 +368,7 @@ class VolumeTracker:
     model: Model
     params: TrackingParams = field(default_factory=TrackingParams)
     filter: ParticleFilter = field(init=False, repr=False)
-    _pose_args: tuple = field(init=False, repr=False)
+    _pose_args: _PoseArgs = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         dp = descriptor_params_of(self.model)
@@ -318,15 +376,18 @@ class VolumeTracker:
             nz=dp.nz, na=dp.na, nr=dp.nr, psi_offsets=self.params.psi_offsets(),
             n_particles=self.params.n_particles, n_search=self.params.n_search,
             heading_term=self.params.heading_term, heading_search=self.params.heading_search,
+            front_back=self.params.front_back, switch_prob=self.params.switch_prob,
         )
         config = FilterParams(resample_threshold=self.params.resample_threshold,
-                              reinit_log_likelihood=self.params.reinit_log_likelihood)
+                              reinit_log_likelihood=self.params.reinit_log_likelihood,
+                              reinit_after_gap=self.params.reinit_after_gap)
         object.__setattr__(self, "filter", ParticleFilter(vm, make_params(self.model, self.params),
                                                           config))
         pca = self.model.pose_pca
-        object.__setattr__(self, "_pose_args", (
-            self.model.pose_gp, jnp.asarray(pca.mean, jnp.float64),
-            jnp.asarray(pca.components, jnp.float64)))
+        object.__setattr__(self, "_pose_args", _PoseArgs(
+            self.model.pose_gp, mean_gp(self.model.pose_gp), jnp.asarray(pca.mean, jnp.float64),
+            jnp.asarray(pca.components, jnp.float64),
+            average=self.params.pose_estimate == "particles"))
 
     @property
     def latent_dim(self) -> int:
@@ -335,7 +396,7 @@ class VolumeTracker:
     def initial_aux(self) -> dict:
         q = self.latent_dim
         return {"heading": jnp.float32(0.0), "backmap": jnp.zeros((q,), jnp.float32),
-                "variance": jnp.float32(0.0)}
+                "variance": jnp.float32(0.0), "side": jnp.float32(0.0)}
 
     def init(self, observation: VolumeObservation, key) -> FilterState:
         """The belief before the first frame, drawn around the back-mapping of ``observation``
@@ -394,15 +455,21 @@ class VolumeTracker:
 
 @jax.jit
 def _pose_jit(args, x):
-    return _pose_from_latent(*args, x)
+    return _pose_from_latent(args, x)
 
 
 # The filter and the pose arguments are pytrees (arrays traced, the model static), so one
 # compiled program serves every tracker whose arrays have the same shapes.
 def _step_body(pf, pose_args, state, observation, valid, key):
     state, est = pf_mod._step(pf, state, observation, valid, key)
-    q = pose_args[0].X.shape[1]  # static: the pose GP's input dimension
-    return state, _frame(lambda x: _pose_from_latent(*pose_args, x), q, est)
+    q = pose_args.gp.X.shape[1]  # static: the pose GP's input dimension
+    if pose_args.average:
+        # The pose of every particle, averaged with the particles' weights (resampled or not):
+        # E[pose], not pose(E[x]); when the cloud is spread over latent points of different
+        # poses, their mean is the better guess.
+        angles = _pose_from_particles(pose_args, state.particles[:, :q], state.log_weights)
+        return state, _frame(lambda x: angles, q, est)
+    return state, _frame(lambda x: _pose_from_latent(pose_args, x), q, est)
 
 
 _tracker_step = jax.jit(_step_body)

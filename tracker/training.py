@@ -8,6 +8,16 @@ heading comes from the azimuth search and its position from the hull, so neither
 Frames with an empty or degenerate hull split a sequence (the GPDM dynamics never jump over a
 gap). :func:`gpdm_jax.model.fit_model` then fits every learned stage; the model file records the
 descriptor and carving settings, the skeleton and the joint set, so tracking needs nothing else.
+
+Augmentation (``augment=k``, default :data:`DEFAULT_AUGMENT`): the ground-truth motion of each
+training capture is also rendered by the studio on ``k`` random bodies in each clothing in turn
+(:mod:`studio.augment`), through the capture's own cameras, then carved and described like the
+real frames. Those descriptors join the back-mapping GP's training set (and the tracker's
+nearest-descriptor heading term), each mapped to the latent point of the real frame it copies;
+the GPDM itself is fitted on the real frames only. Measured on the demo's captures (train one
+performer in a skirt, test another performer as three other presets): the azimuth search's
+front-back decision was right on 0% of the frames of the performer in other clothes without
+augmentation and on 97-98% with 3-6 bodies (nearest-descriptor heading within 30 degrees).
 """
 
 from __future__ import annotations
@@ -20,7 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TrainingData", "training_data", "train", "skeleton_of"]
+__all__ = ["TrainingData", "training_data", "train", "skeleton_of", "DEFAULT_AUGMENT"]
+
+#: Augmentation bodies per training capture of :func:`train` and ``volpose train``.
+DEFAULT_AUGMENT = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,6 +53,12 @@ class TrainingData:
     skeleton : mocap.Skeleton
     source : str
     fps : float
+    augmented : (k, n_frames, D) float64
+        Body-frame descriptors of the same frames rendered on ``k`` augmentation bodies
+        (:mod:`studio.augment`); ``k = 0`` without augmentation.
+    augmented_valid : (k, n_frames) bool
+    bodies : tuple of (Subject, clothing)
+        The augmentation bodies.
     """
 
     descriptors: np.ndarray
@@ -49,6 +68,9 @@ class TrainingData:
     skeleton: object
     source: str
     fps: float
+    augmented: np.ndarray | None = None
+    augmented_valid: np.ndarray | None = None
+    bodies: tuple = ()
 
     def segments(self) -> list[tuple[int, int]]:
         """Runs ``[a, b)`` of consecutive valid frames (at least 3 frames each)."""
@@ -64,8 +86,13 @@ class TrainingData:
 
 
 def training_data(capture, *, voxel: float = 0.02, bins: tuple[int, int, int] = (5, 16, 2),
-                  max_missing: int = 0, box=None, progress: bool = True) -> TrainingData:
-    """Carve, describe and align every frame of one capture with ground truth."""
+                  max_missing: int = 0, box=None, augment: int = 0, augment_seed: int = 0,
+                  progress: bool = True) -> TrainingData:
+    """Carve, describe and align every frame of one capture with ground truth.
+
+    ``augment`` bodies (:func:`studio.augment.random_bodies` seeded by ``augment_seed``) dance
+    the ground truth again through the capture's cameras (see the module docstring).
+    """
     from tqdm import tqdm
 
     import mocap
@@ -99,9 +126,42 @@ def training_data(capture, *, voxel: float = 0.02, bins: tuple[int, int, int] = 
     if not valid.any():
         raise ValueError(f"{cap.root}: no frame has a usable hull; check the silhouettes and the "
                          "calibration (try `volpose carve --preview`)")
+    bodies, aug, aug_valid = _augmented(cap, truth, heading, tables, params, augment,
+                                        augment_seed, max_missing, progress)
     return TrainingData(descriptors=desc, poses=poses, valid=valid,
                         root_offset=np.mean(offsets, axis=0), skeleton=truth.skeleton,
-                        source=str(cap.root), fps=float(cap.fps))
+                        source=str(cap.root), fps=float(cap.fps), augmented=aug,
+                        augmented_valid=aug_valid, bodies=bodies)
+
+
+def _augmented(cap, truth, heading, tables, params, n: int, seed: int, max_missing: int,
+               progress: bool):
+    """Descriptors of the capture's motion on ``n`` random bodies (body frame, like the real)."""
+    from tqdm import tqdm
+
+    from carve.hull import carve
+    from descriptor.cylindrical import describe, rotate
+    from studio.augment import random_bodies, render_motion
+    from tracker.tracking import MIN_SURFACE_VOXELS
+
+    bodies = random_bodies(n, seed)
+    out = np.zeros((n, cap.n_frames, params.n_features))
+    ok = np.zeros((n, cap.n_frames), bool)
+    for k, (subject, clothing) in enumerate(bodies):
+        try:
+            frames = render_motion(truth, cap.cameras, subject, clothing)
+            for i, sil in enumerate(tqdm(frames, total=cap.n_frames, unit="frame",
+                                         desc=f"augment {k + 1}/{n} ({clothing})",
+                                         disable=not progress)):
+                d = describe(carve(sil, tables, max_missing=max_missing), params)
+                if d.empty or d.n_surface < MIN_SURFACE_VOXELS:
+                    continue
+                ok[k, i] = True
+                out[k, i] = rotate(d, np.array([-heading[i]]))[0]
+        except ValueError as err:  # a skeleton the studio cannot dress
+            raise ValueError(f"{cap.root}: cannot render augmentation bodies ({err}); train "
+                             "with --augment 0") from err
+    return bodies, out, ok
 
 
 def skeleton_text(skeleton) -> str:
@@ -130,7 +190,7 @@ def skeleton_of(model):
 def train(captures: Sequence[str | os.PathLike], *, latent_dim: int = 6, balanced: bool = True,
           max_iters: int = 300, optimiser: str = "lbfgs", seed: int = 0, voxel: float = 0.02,
           bins: tuple[int, int, int] = (5, 16, 2), max_missing: int = 0,
-          progress: bool = True):
+          augment: int = DEFAULT_AUGMENT, progress: bool = True):
     """Fit a :class:`gpdm_jax.model.Model` on one or more captures with ground truth.
 
     Parameters
@@ -141,6 +201,9 @@ def train(captures: Sequence[str | os.PathLike], *, latent_dim: int = 6, balance
         GPDM settings (see :func:`gpdm_jax.model.fit_model`).
     voxel, bins, max_missing :
         Carving and descriptor settings, recorded in the model.
+    augment : int
+        Augmentation bodies per capture (see the module docstring; 0: none). Seeded by
+        ``seed``.
     progress : bool
 
     Returns
@@ -152,15 +215,24 @@ def train(captures: Sequence[str | os.PathLike], *, latent_dim: int = 6, balance
 
     if not captures:
         raise ValueError("give at least one training capture")
-    data = [training_data(c, voxel=voxel, bins=bins, max_missing=max_missing,
-                          progress=progress) for c in captures]
+    data = [training_data(c, voxel=voxel, bins=bins, max_missing=max_missing, augment=augment,
+                          augment_seed=seed + 1000 * n, progress=progress)
+            for n, c in enumerate(captures)]
     descriptors, poses = [], []
+    extra_V, extra_index = [], []  # augmented descriptors and the training row each copies
+    row = 0
     for d in data:
         for a, b in d.segments():
             descriptors.append(d.descriptors[a:b])
             poses.append(d.poses[a:b])
+            for k in range(len(d.bodies)):
+                keep = np.flatnonzero(d.augmented_valid[k, a:b])
+                extra_V.append(d.augmented[k, a:b][keep])
+                extra_index.append(row + keep)
+            row += b - a
     if not descriptors:
         raise ValueError("no run of 3 or more usable frames in the training captures")
+    extra = ((np.concatenate(extra_V), np.concatenate(extra_index)) if extra_V else None)
     nz, na, nr = bins
     from descriptor.cylindrical import DescriptorParams
 
@@ -175,8 +247,15 @@ def train(captures: Sequence[str | os.PathLike], *, latent_dim: int = 6, balance
         "pose_channels": list(mocap.POSE_CHANNELS),
         "root_offset": [float(v) for v in np.mean([d.root_offset for d in data], axis=0)],
         "fps": float(data[0].fps),
-        "training": {"captures": [d.source for d in data]},
+        "training": {
+            "captures": [d.source for d in data],
+            "augment": {
+                "bodies_per_capture": int(augment),
+                "bodies": [{"scale": b.scale, "leg": b.leg, "arm": b.arm, "girth": b.girth,
+                            "clothing": cl} for d in data for b, cl in d.bodies],
+            },
+        },
     }
     return fit_model(descriptors, poses, latent_dim=latent_dim, balanced=balanced,
                      max_iters=max_iters, optimiser=optimiser, seed=seed, metadata=metadata,
-                     progress=progress)
+                     backmap_extra=extra, progress=progress)

@@ -24,6 +24,15 @@ static ``heading_term``):
 
 The heading is the candidate that the weighted particle cloud supports best; it is carried to
 the next frame (the filter's ``aux``) and is where the next frame's candidates are centred.
+
+Front and back (``front_back=True``, volpose's default): a body seen from above looks much the
+same turned by half a turn, and a window around the previous heading can never correct a
+front-back mistake made at the first frame. So half of the candidates are centred on the
+previous heading and half on the opposite one, and a two-state hidden Markov model on "which
+side is right" (switching probability ``switch_prob`` per frame) accumulates the evidence of
+both windows frame after frame: the evidence of a side is the log of the mean over particles of
+their best weight in its window. The tracker turns round only when the accumulated evidence
+says so, not on one ambiguous frame. The log-odds of the current side ride in ``aux["side"]``.
 ``reinit`` searches the whole circle (``n_search`` candidates), takes the candidate with the
 smallest ``e`` and places the particles around its back-mapped point: used for the first frame
 and whenever the tracker has lost the person.
@@ -38,7 +47,7 @@ import jax
 import jax.numpy as jnp
 
 from descriptor import _kernels as dk
-from gpdm_jax.gp import predict
+from tracker._kernels import gp_mean, gp_variance
 
 __all__ = ["VolumeObservation", "GPDMVolumeModel", "PAD_KEY", "HEADING_TERMS",
            "HEADING_SEARCHES"]
@@ -85,8 +94,16 @@ class GPDMVolumeModel:
         The second term of the weight (see the module docstring).
 
     The arrays live in ``params`` (see :func:`make_params` in :mod:`tracker.tracking`):
-    ``gpdm`` (GPDMPosterior), ``backmap`` (GPPosterior), ``train_V`` (training descriptors),
-    ``nu``, ``w``, ``dyn_sigma`` and ``reinit_sigma`` (scalars).
+    ``obs_var`` (:class:`tracker._kernels.VarianceGP` of the GPDM observation map, float64: the
+    seed's variance term), ``dyn32`` and ``backmap32``
+    (float32 :class:`tracker._kernels.MeanGP` of the dynamics and the back-mapping),
+    ``train_V32`` (the back-mapping's training descriptors), ``nu``, ``w``, ``dyn_sigma``,
+    ``reinit_sigma`` and ``psi_sigma`` (scalars).
+    front_back : bool
+        Two windows, around the heading and its opposite, and an HMM on the side (see the
+        module docstring).
+    switch_prob : float
+        The HMM's switching probability per frame.
     """
 
     nz: int
@@ -97,6 +114,8 @@ class GPDMVolumeModel:
     n_search: int = 32
     heading_term: str = "nearest"
     heading_search: str = "window"
+    front_back: bool = False
+    switch_prob: float = 0.02
 
     def __post_init__(self) -> None:
         if self.heading_term not in HEADING_TERMS:
@@ -123,12 +142,12 @@ class GPDMVolumeModel:
 
     def candidates(self, params, observation, psis):
         """Back-mapped latent points ``(n_psi, d)`` and the heading term ``e (n_psi,)``."""
-        V = self.rotated(observation, psis).astype(jnp.float64)
-        x_psi = predict(params["backmap"], V)[0]
+        V = self.rotated(observation, psis).astype(jnp.float32)
+        x_psi = gp_mean(params["backmap32"], V)
         if self.heading_term == "variance":
-            e = predict(params["gpdm"].observation, x_psi)[1]
+            e = gp_variance(params["obs_var"], x_psi).astype(jnp.float32)
         else:
-            train = params["train_V"]
+            train = params["train_V32"]
             # ||a - b||^2 = |a|^2 - 2 a.b + |b|^2: one (n_psi, N) matrix product.
             d2 = (jnp.sum(V * V, axis=1)[:, None] - 2.0 * V @ train.T
                   + jnp.sum(train * train, axis=1)[None, :])
@@ -140,7 +159,7 @@ class GPDMVolumeModel:
     def propagate(self, params, particles, key):
         k_x, k_psi = jax.random.split(key)
         x = particles[:, :-1] if self.per_particle else particles
-        mean = predict(params["gpdm"].dynamics, x)[0].astype(particles.dtype)
+        mean = gp_mean(params["dyn32"], x).astype(particles.dtype)
         x = mean + params["dyn_sigma"].astype(particles.dtype) * jax.random.normal(
             k_x, x.shape, particles.dtype)
         if not self.per_particle:
@@ -152,6 +171,8 @@ class GPDMVolumeModel:
     def log_likelihood(self, params, particles, observation, aux):
         if self.per_particle:
             return self._ll_particles(params, particles, observation, aux)
+        if self.front_back:
+            return self._ll_front_back(params, particles, observation, aux)
         psis = aux["heading"] + jnp.asarray(self.psi_offsets, aux["heading"].dtype)
         x_psi, e = self.candidates(params, observation, psis)
         x_psi = x_psi.astype(particles.dtype)
@@ -160,12 +181,51 @@ class GPDMVolumeModel:
         ll = ll.astype(particles.dtype)
         # The candidate the whole cloud supports best gives the heading.
         best = jnp.argmax(jax.nn.logsumexp(ll, axis=0))
-        new_aux = {
-            "heading": _wrap(psis[best]).astype(aux["heading"].dtype),
-            "backmap": x_psi[best].astype(aux["backmap"].dtype),
-            "variance": e[best].astype(aux["variance"].dtype),
-        }
+        new_aux = dict(aux)
+        new_aux.update(
+            heading=_wrap(psis[best]).astype(aux["heading"].dtype),
+            backmap=x_psi[best].astype(aux["backmap"].dtype),
+            variance=e[best].astype(aux["variance"].dtype),
+        )
         return jnp.max(ll, axis=1), new_aux
+
+    def _ll_front_back(self, params, particles, observation, aux):
+        # Candidates around the previous heading (side A) and around its opposite (side B).
+        h = aux["heading"]
+        offsets = jnp.asarray(self.psi_offsets, h.dtype)
+        m = offsets.shape[0]
+        psis = jnp.concatenate([h + offsets, h + jnp.pi + offsets])
+        x_psi, e = self.candidates(params, observation, psis)
+        x_psi = x_psi.astype(particles.dtype)
+        d2 = jnp.sum((particles[:, None, :] - x_psi[None, :, :]) ** 2, axis=-1)  # (n_p, 2m)
+        ll = (-d2 / params["nu"] - (e / params["w"])[None, :]).astype(particles.dtype)
+        best_a, best_b = jnp.max(ll[:, :m], axis=1), jnp.max(ll[:, m:], axis=1)
+        # A side's evidence is how well the volume turned to it looks like a training volume:
+        # the heading term alone. (The particles' distance term would favour whichever side
+        # they have been following, right or wrong.)
+        score_a = -jnp.min(e[:m]) / params["w"]
+        score_b = -jnp.min(e[m:]) / params["w"]
+        # HMM forward step on the side: prior from the previous log-odds and the switching
+        # probability, then this frame's evidence.
+        odds = aux["side"].astype(particles.dtype)
+        la, lb = jax.nn.log_sigmoid(odds), jax.nn.log_sigmoid(-odds)
+        stay, move = jnp.log1p(-self.switch_prob), jnp.log(self.switch_prob)
+        qa = jnp.logaddexp(stay + la, move + lb)
+        qb = jnp.logaddexp(move + la, stay + lb)
+        post = (qa + score_a) - (qb + score_b)
+        post = jnp.where(jnp.isfinite(post), post, odds)
+        turn = post < 0
+        side_ll = jnp.where(turn, best_b, best_a)
+        support = jax.nn.logsumexp(ll, axis=0)
+        best = jnp.where(turn, m + jnp.argmax(support[m:]), jnp.argmax(support[:m]))
+        new_aux = dict(aux)
+        new_aux.update(
+            heading=_wrap(psis[best]).astype(h.dtype),
+            backmap=x_psi[best].astype(aux["backmap"].dtype),
+            variance=e[best].astype(aux["variance"].dtype),
+            side=jnp.abs(post).astype(aux["side"].dtype),
+        )
+        return side_ll, new_aux
 
     def _ll_particles(self, params, particles, observation, aux):
         # Every particle carries its own heading: the descriptor is turned to each of the
@@ -183,11 +243,12 @@ class GPDMVolumeModel:
         near = jnp.abs(_wrap(psi - psi[best])) < jnp.pi / 2
         wts = jnp.where(near, jnp.exp(ll - ll[best]), 0.0)
         heading = jnp.arctan2(jnp.sum(wts * jnp.sin(psi)), jnp.sum(wts * jnp.cos(psi)))
-        new_aux = {
-            "heading": heading.astype(aux["heading"].dtype),
-            "backmap": x_grid[cell[best]].astype(aux["backmap"].dtype),
-            "variance": e_grid[cell[best]].astype(aux["variance"].dtype),
-        }
+        new_aux = dict(aux)
+        new_aux.update(
+            heading=heading.astype(aux["heading"].dtype),
+            backmap=x_grid[cell[best]].astype(aux["backmap"].dtype),
+            variance=e_grid[cell[best]].astype(aux["variance"].dtype),
+        )
         return ll, new_aux
 
     def reinit(self, params, observation, aux, key):
@@ -212,11 +273,16 @@ class GPDMVolumeModel:
         if self.per_particle:
             particles = jnp.concatenate(
                 [particles, _wrap(psis[cells] + jitter).astype(particles.dtype)[:, None]], axis=1)
+        # The side's log-odds start from this frame alone: the best heading against its
+        # opposite, by the heading term.
+        opposite = jnp.mod(best + self.n_search // 2, self.n_search)
+        odds = jnp.abs(e[opposite] - e[best]) / params["w"] if self.n_search % 2 == 0 else 0.0
         new_aux = dict(aux)
         new_aux.update(
             heading=_wrap(psis[best]).astype(aux["heading"].dtype),
             backmap=x_psi[best].astype(aux["backmap"].dtype),
             variance=e[best].astype(aux["variance"].dtype),
+            side=jnp.asarray(odds).astype(aux["side"].dtype),
         )
         return particles, new_aux
 

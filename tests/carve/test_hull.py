@@ -87,6 +87,19 @@ def test_coarse_to_fine_equals_dense(rig, global_random_seed, max_missing):
             grid.occupancy, carve_reference(frame, cams, BOX, VOXEL, max_missing=max_missing))
 
 
+@pytest.mark.parametrize(("block", "top_cells", "tile"), [(2, 1, 4), (3, 16, 12), (4, 1, 8)])
+def test_other_hierarchies_stay_exact(rig, global_random_seed, block, top_cells, tile):
+    # Deeper and shallower cell hierarchies, other block and tile sizes: the same hull.
+    cams, _ = rig
+    tables = build_tables(cams, box=BOX, voxel=VOXEL, params=CarvingParams(
+        block=block, top_cells=top_cells, tile=tile, capacity=(10.0,)))
+    sils = _scene(np.random.default_rng(global_random_seed), cams)
+    grid = carve(sils, tables, max_missing=1)
+    np.testing.assert_array_equal(
+        grid.occupancy, carve_reference(sils, cams, BOX, VOXEL, max_missing=1))
+    np.testing.assert_array_equal(grid.occupied_flat(), np.flatnonzero(grid.occupancy))
+
+
 def test_overflow_falls_back_to_dense_with_a_warning(rig, global_random_seed):
     cams, _ = rig
     tight = build_tables(cams, box=BOX, voxel=VOXEL,

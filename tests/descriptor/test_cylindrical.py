@@ -169,3 +169,26 @@ def test_physical_rotation_by_bin_multiples_is_the_shift(n, k, seed):
     a, b = describe(pts), describe(turned)
     np.testing.assert_array_equal(b.reshaped(), np.roll(a.reshaped(), k, 1))
     np.testing.assert_array_equal(rotate(a, [psi])[0], b.features)
+
+
+def test_host_sorted_keys_equal_the_device_kernel(global_random_seed):
+    # describe() sorts and counts on the host; _kernels.describe_frame does all of it on the
+    # device: keys, counts and features must agree bit for bit (and with rotate at psi = 0).
+    import jax
+
+    from descriptor import _kernels
+    from descriptor.cylindrical import _from_grid, _pad
+
+    d = describe(_grid(_blobs(np.random.default_rng(global_random_seed))))
+    dx, dy, base, _ = _from_grid(_grid(_blobs(np.random.default_rng(global_random_seed))),
+                                 d.params)
+    cap = d.params.capacity
+    keys, counts, features = jax.device_get(_kernels.describe_frame(
+        _pad(dx, cap, np.float32), _pad(dy, cap, np.float32), _pad(base, cap, np.int32),
+        np.int32(len(base)), nz=5, na=16, nr=2))
+    got_keys, n = d.rotation_data()
+    assert int(n) == d.n_surface == len(base)
+    np.testing.assert_array_equal(np.asarray(got_keys), keys)
+    np.testing.assert_array_equal(d.counts, counts)
+    np.testing.assert_array_equal(d.features, features)
+    np.testing.assert_array_equal(rotate(d, [0.0])[0], d.features)

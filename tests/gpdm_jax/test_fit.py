@@ -209,3 +209,12 @@ def test_fit_model_input_checks():
         fit_model([np.zeros((5, 3))], [], progress=False)
     with pytest.raises(ValueError, match="same n_i"):
         fit_model([np.zeros((5, 3))], [np.zeros((4, 40))], progress=False)
+
+
+def test_reported_objective_is_that_of_the_accepted_point(fitted):
+    """The fit takes its term report from the solver's auxiliary output: it must belong to the
+    last accepted point (whose value ends the history), not to a rejected line-search trial."""
+    _, model = fitted
+    training = model.metadata["training"]
+    hist = np.array(training["objective_history"])
+    np.testing.assert_allclose(training["stages"]["gpdm"]["objective"], hist[-1], rtol=1e-12)

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.scipy.linalg import solve_triangular
 
 import gpdm_jax  # noqa: F401  (float64)
 from gpdm_jax import GPDM, _objective
@@ -97,3 +99,50 @@ def test_fit_refuses_bad_input():
         GPDM(2, optimiser="adam").fit(np.zeros((10, 3)))
     with pytest.raises(ValueError, match="not fitted"):
         GPDM(2).posterior()
+
+
+def test_blocked_triangular_inverse_matches_numpy(global_random_seed):
+    """The 2 x 2 block recursion (odd and even splits, several levels) against numpy's inverse."""
+    rng = np.random.default_rng(global_random_seed)
+    n = 37  # 37 -> 18 + 19 -> 9, 9, 9, 10 with base 10: three levels, uneven halves
+    U = np.triu(rng.standard_normal((n, n))) + n * np.eye(n)
+    got = np.asarray(jax.jit(lambda U: _objective._triu_inverse(U, base=10))(jnp.asarray(U)))
+    np.testing.assert_allclose(got, np.linalg.inv(U), rtol=1e-12, atol=1e-14)
+    assert np.all(np.tril(got, -1) == 0.0)
+
+
+def test_logdet_quad_derivative_matches_cholesky_autodiff(global_random_seed):
+    """The written-out derivative of (log|K|, b_k^T K^-1 b_k) against autodiff through the
+    Cholesky factor (the plain formula, traced), in reverse and forward mode."""
+
+    def plain(K, B):
+        L = jnp.linalg.cholesky(K)
+        Z = solve_triangular(L, B, lower=True)
+        return 2.0 * jnp.sum(jnp.log(jnp.diag(L))), jnp.sum(Z * Z, axis=0)
+
+    def derivatives(fn):
+        @jax.jit
+        def run(K, B, c, dK, dB):
+            def scalar(K, B):
+                logdet, q = fn(K, B)
+                return 0.7 * logdet + jnp.dot(c, q)
+
+            return jax.grad(scalar, argnums=(0, 1))(K, B), jax.jvp(fn, (K, B), (dK, dB))[1]
+
+        return run
+
+    rng = np.random.default_rng(global_random_seed)
+    n, p = 100, 5  # above the recursion base (96), so the blocked inverse is exercised
+    A = rng.standard_normal((n, n + 3))
+    S = rng.standard_normal((n, n))
+    inputs = (
+        jnp.asarray(A @ A.T / n + 0.1 * np.eye(n)),
+        jnp.asarray(rng.standard_normal((n, p))),
+        jnp.asarray(rng.standard_normal(p)),
+        jnp.asarray(S + S.T),
+        jnp.asarray(rng.standard_normal((n, p))),
+    )
+    got = derivatives(_objective._chol_logdet_quad)(*inputs)
+    want = derivatives(plain)(*inputs)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-9 * float(jnp.abs(w).max()))

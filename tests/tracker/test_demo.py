@@ -87,17 +87,17 @@ def test_demo_end_to_end(tiny_demo):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason=(
-    "issue 5's bar (<= 60% of the mean-pose RMS) is not met yet: measured 0.76-0.82 with the "
-    "heading flipped front to back (172 deg) for both heading searches; the descriptor of this "
-    "body in a kimono matches the training skirt better when turned around"))
 def test_demo_meets_the_issue_bar(tiny_demo):
+    """Issue 5's bar. (Before training-set augmentation and the front-back search the heading
+    came out half a turn off, 172 degrees, and the ratio was 0.76-0.82: this body in a kimono
+    matched the training skirt better when turned round.)"""
     _, result = tiny_demo
     (r,) = result.results
     ev, base = r.evaluation, r.baseline
     assert ev.rms_deg <= MAX_RATIO * base.rms_deg, (
         f"tracking RMS {ev.rms_deg:.2f} deg is {r.ratio:.2f} of the mean-pose baseline's "
         f"{base.rms_deg:.2f} deg (want <= {MAX_RATIO}); heading error {ev.heading_deg:.1f} deg")
+    assert ev.heading_deg < 30, ev.heading_deg
 
 
 def test_mean_pose_is_circular():

@@ -8,6 +8,8 @@ channels, radians), and the test frames fall between the training frames (half a
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,6 +18,7 @@ import pytest
 from descriptor.cylindrical import describe
 from tests.tracker.test_volume_model import (
     DPARAMS,
+    PARAMS,
     PERIOD,
     angle_error,
     toy_body,
@@ -25,7 +28,7 @@ from tests.tracker.test_volume_model import (
     toy_pose,
     toy_tracker,
 )
-from tracker.tracking import observation_from_descriptor, stack_observations
+from tracker.tracking import VolumeTracker, observation_from_descriptor, stack_observations
 
 T = 40
 
@@ -127,29 +130,47 @@ GAP = slice(14, 22)
 
 def test_blank_frames_mid_sequence(global_random_seed):
     """The person keeps dancing through an 8-frame gap: every frame has an output, the gap is
-    flagged, nothing is NaN, and the error after the gap returns to its level before."""
+    flagged, nothing is NaN, and after the gap the error returns to the level that tracking
+    without the gap has on the same frames."""
     ph, psi, obs, valid = _gap_sequence(0.0, 0.0)
-    _, est = toy_tracker().run(obs, valid, jax.random.key(global_random_seed))
+    tracker, key = toy_tracker(), jax.random.key(global_random_seed)
+    _, est = tracker.run(obs, valid, key)
 
     assert est.angles.shape == (T, 40)
     np.testing.assert_array_equal(np.asarray(est.has_estimate), valid)
     for name in ("angles", "latent", "heading", "confidence", "ess"):
         assert np.all(np.isfinite(np.asarray(getattr(est, name)))), name
     assert np.all(np.asarray(est.confidence)[GAP] == 0)
-    rms = pose_rms(est.angles, ph)
-    # The particles drift during the gap and the dynamics pull them back within ~10 frames
-    # (measured): the last 8 frames are back at the level before the gap.
-    before, after = rms[4:GAP.start], rms[-8:]
-    assert np.mean(after) < 1.5 * np.mean(before) + 0.05, (np.round(before, 2), np.round(after, 2))
+    # The same frames without the gap (the toy's phases differ in difficulty: compare like with
+    # like). Measured: 0.14-0.26 rad with the gap, 0.16-0.36 without, over the last 8 frames.
+    _, ref = tracker.run(*toy_observations(ph, psi), key)
+    after, ref_after = pose_rms(est.angles, ph)[-8:], pose_rms(ref.angles, ph)[-8:]
+    assert np.mean(after) < 1.5 * np.mean(ref_after) + 0.05, (np.round(after, 2),
+                                                              np.round(ref_after, 2))
     heading_after = np.degrees(angle_error(est.heading, psi))[-8:]
     assert np.median(heading_after) < 20, np.round(heading_after)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "eq. (4) cannot tell that the person came back turned: x^psi of a wrong turn still lands "
-    "next to the particles and sigma^2_V is flat, so the confidence stays at its tracking level, "
-    "reinit never fires and the heading stays wrong (measured: 100-165 degrees off)"))
+def test_front_back_search_turns_a_wrong_start_around(turning, global_random_seed):
+    """Started facing the wrong way (the heading half a turn off), the two-window search with
+    its HMM on the side turns round within a few frames. (On this toy the seed's single window
+    also gets there, walking round 30 degrees a frame at most: measured ~8 frames.)"""
+    ph, psi, obs, valid = turning
+    key = jax.random.key(global_random_seed)
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, front_back=True))
+    state = tracker.init(jax.tree.map(lambda a: a[0], obs), key)
+    aux = dict(state.aux, heading=jnp.float32(psi[0] + np.pi), side=jnp.float32(0.0))
+    state = tracker.filter.init(state.particles, aux=aux)
+    _, est = tracker.run(obs, valid, key, state=state)
+    err = np.degrees(angle_error(est.heading, psi))
+    assert np.median(err[3:]) < 20 and np.max(err[5:]) < 60, np.round(err)
+
+
 def test_reinit_when_the_person_comes_back_turned(global_random_seed):
+    """The person comes back after the gap half a cycle further on and turned by 2 rad: the
+    tracker re-initialises on the first frame back (``reinit_after_gap``; eq. (4) alone cannot
+    tell: x^psi of a wrong turn still lands next to the particles, so the confidence stays at
+    its tracking level) and finds the new heading and pose."""
     ph, psi, obs, valid = _gap_sequence(np.pi, 2.0)
     _, est = toy_tracker().run(obs, valid, jax.random.key(global_random_seed))
     assert np.asarray(est.reinitialised)[GAP.stop:GAP.stop + 3].any()

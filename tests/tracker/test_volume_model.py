@@ -177,8 +177,7 @@ def test_log_likelihood_is_eq4(term):
     the nearest training descriptor)."""
     from dataclasses import replace
 
-    tracker = toy_tracker() if term == PARAMS.heading_term else VolumeTracker(
-        toy_model(), replace(PARAMS, heading_term=term))
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, heading_term=term, front_back=False))
     vm, params = tracker.filter.model, tracker.filter.params
     model = toy_model()
     d = toy_descriptor(2.0, 0.3)
@@ -187,7 +186,7 @@ def test_log_likelihood_is_eq4(term):
     X = np.asarray(model.gpdm.latent)
     particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
     aux = {"heading": jnp.float32(0.25), "backmap": jnp.zeros(3, jnp.float32),
-           "variance": jnp.float32(0.0)}
+           "variance": jnp.float32(0.0), "side": jnp.float32(0.0)}
     ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, aux)
 
     nu, w = float(params["nu"]), float(params["w"])
@@ -205,6 +204,52 @@ def test_log_likelihood_is_eq4(term):
     np.testing.assert_allclose(np.asarray(ll), ref.max(axis=1), rtol=1e-4, atol=1e-4)
     best = np.argmax(np.log(np.sum(np.exp(ref - ref.max()), axis=0)))
     assert angle_error(new_aux["heading"], psis[best]) < 1e-5
+
+
+@pytest.mark.parametrize(("heading", "odds"), [(0.25, 3.0), (0.25 + np.pi, 0.0),
+                                               (0.25 + np.pi, 40.0)])
+def test_front_back_likelihood(heading, odds):
+    """Two windows (around the heading and its opposite), the side chosen by one HMM step on
+    the heading term's evidence, worked out in numpy: the particles are weighted by the chosen
+    side's window and the heading is that side's best candidate."""
+    from dataclasses import replace
+
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, front_back=True))
+    vm, params = tracker.filter.model, tracker.filter.params
+    model = toy_model()
+    d = toy_descriptor(2.0, 0.3)  # the toy turned by 0.3 rad
+    obs, _ = observation_from_descriptor(d)
+    rng = np.random.default_rng(2)
+    X = np.asarray(model.gpdm.latent)
+    particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
+    aux = {"heading": jnp.float32(heading), "backmap": jnp.zeros(3, jnp.float32),
+           "variance": jnp.float32(0.0), "side": jnp.float32(odds)}
+    ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, aux)
+
+    nu, w, p = float(params["nu"]), float(params["w"]), vm.switch_prob
+    train_V = np.asarray(model.backmap.X)
+    offsets = np.asarray(vm.psi_offsets, np.float32)
+    sides = []
+    for base in (np.float32(heading), np.float32(heading) + np.float32(np.pi)):
+        psis = base + offsets
+        ref, es = np.zeros((16, len(psis))), []
+        for j, psi in enumerate(psis):
+            V = rotate(d, [-float(psi)])[0].astype(np.float64)
+            x_psi = model.descriptor_to_latent(V[None])[0][0]
+            es.append(float(np.min(np.sum((train_V - V) ** 2, axis=1))))
+            ref[:, j] = -np.sum((particles - x_psi) ** 2, axis=1) / nu - es[-1] / w
+        sides.append((psis, ref, -min(es) / w))
+    la, lb = -np.log1p(np.exp(-odds)), -np.log1p(np.exp(odds))
+    qa = np.logaddexp(np.log1p(-p) + la, np.log(p) + lb)
+    qb = np.logaddexp(np.log(p) + la, np.log1p(-p) + lb)
+    post = (qa + sides[0][2]) - (qb + sides[1][2])
+    psis, ref, _ = sides[int(post < 0)]
+    np.testing.assert_allclose(np.asarray(ll), ref.max(axis=1), rtol=1e-4, atol=1e-4)
+    best = np.argmax(np.log(np.sum(np.exp(ref - ref.max()), axis=0)))
+    assert angle_error(new_aux["heading"], psis[best]) < 1e-4
+    np.testing.assert_allclose(float(new_aux["side"]), abs(post), rtol=1e-3, atol=1e-3)
+    if heading > 3:  # started turned round: the evidence turns it unless the prior is certain
+        assert (post < 0) == (odds < 10)
 
 
 @pytest.mark.parametrize("psi", [0.0, 1.3, -2.4, 3.0])

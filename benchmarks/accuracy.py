@@ -1,0 +1,216 @@
+"""The ``accuracy`` suite of ``volpose bench``: DESIGN.md section 9's protocol, every method.
+
+Each :class:`Protocol` trains on one capture and tests on others (``tracker.demo``'s
+:data:`~tracker.demo.CHICKEN` and :data:`~tracker.demo.SALSA` dances: a training subject in
+loose clothing, three other subject presets dancing another performer's take), plus a
+tight-clothing control and one dance tested at the simulator's highest noise level. Per
+protocol:
+train the seed's model (5 x 16 x 2 descriptor, 6-D latent, no augmentation bodies) and
+volpose's (:func:`tracker.training.train`'s defaults; one model when they are the seed's),
+describe the test captures once, run the five
+methods of :mod:`benchmarks.methods` and the mean-pose baseline, score every test subject.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from benchmarks import methods as M
+from benchmarks._context import CaptureSpec, Context, descriptor_key, resolve_training
+
+__all__ = ["Protocol", "run_accuracy", "accuracy_tables"]
+
+
+@dataclass(frozen=True, slots=True)
+class Protocol:
+    """One train/test setting of the accuracy suite.
+
+    Parameters
+    ----------
+    name : str
+        Table label.
+    dance : tracker.demo.Dance
+        Training take and subject, test take and subjects.
+    noise : str
+        Silhouette noise of the test captures (``studio.NOISE_LEVELS``).
+    train_noise : str or None
+        Noise of the training capture (None: ``noise``). A clean training capture shared
+        with another protocol is trained on once.
+    """
+
+    name: str
+    dance: Any
+    noise: str = "none"
+    train_noise: str | None = None
+
+    def captures(self, width: int, height: int, seed: int
+                 ) -> tuple[CaptureSpec, list[CaptureSpec]]:
+        d = self.dance
+        common = dict(noise=self.noise, width=width, height=height, seed=seed)
+        train = CaptureSpec(d.train_take, tuple(d.train_frames), d.train_subject,
+                            d.train_clothing, **{**common, "noise": self.train_noise or
+                                                 self.noise})
+        tests = [CaptureSpec(d.test_take, tuple(d.test_frames), s, c, **common)
+                 for s, c in d.tests]
+        return train, tests
+
+
+def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
+    """Run every protocol of ``settings.protocols``; returns the suite's JSON document."""
+    from carve.capture import open_capture
+    from tracker.demo import nearest_training_pose_rms
+
+    rows: list[dict] = []
+    protocols = []
+    for p in settings.protocols:
+        train_spec, test_specs = p.captures(settings.width, settings.height, ctx.seed)
+        train_dir = ctx.capture(train_spec)
+        test_dirs = [ctx.capture(s) for s in test_specs]
+
+        seed_model, seed_train_s = ctx.model(train_dir, voxel=settings.voxel,
+                                             max_iters=settings.max_iters, bins=M.SEED_BINS,
+                                             latent_dim=M.SEED_LATENT_DIM,
+                                             augment=M.SEED_AUGMENT)
+        seed_kw = resolve_training(M.SEED_BINS, M.SEED_LATENT_DIM, M.SEED_AUGMENT)
+        vp_kw = resolve_training()
+        vp_model, vp_train_s = ctx.model(train_dir, voxel=settings.voxel,
+                                         max_iters=settings.max_iters)
+        shared = vp_model is seed_model
+        if shared:  # one model serves both: it was trained (and timed) once
+            vp_train_s = seed_train_s
+        tests = ctx.test_sets(list(zip(test_specs, test_dirs, strict=True)),
+                              [seed_model, vp_model])
+        seed_tests = tests[descriptor_key(seed_model)]
+        vp_tests = tests[descriptor_key(vp_model)]
+
+        t0 = time.perf_counter()
+        train_V, train_A = M.training_poses(vp_model, train_dir)
+        regression, regression_s = M.fit_regression(train_V, train_A, seed=ctx.seed)
+        ctx.stage(f"{p.name}: training descriptors and poses, fit the regress GP", t0)
+
+        train_truth = open_capture(train_dir).ground_truth()
+        baseline = M.mean_pose_rows(train_truth, vp_tests)
+        common = []
+        for k, spec in enumerate(test_specs):
+            t = vp_tests[k]
+            c = {"protocol": p.name, "dance": p.dance.name, "noise": p.noise,
+                 "train": train_spec.name, "subject": spec.subject, "clothing": spec.clothing,
+                 "n_frames": t.n_frames, "n_valid": int(t.valid.sum())}
+            common.append(c)
+            rows.append({**c, "method": "mean pose", **M.summary(baseline[k]),
+                         "n_estimated": t.n_frames, "fps": None, "compile_s": None,
+                         "method_train_s": 0.0, "model_train_s": 0.0})
+            rows.append({**c, "method": "oracle", "rms_deg": float(
+                nearest_training_pose_rms(train_truth, t.truth)), "geodesic_deg": None,
+                "mpjpe_mm": None, "heading_deg": None, "n_estimated": t.n_frames,
+                "fps": None, "compile_s": None, "method_train_s": 0.0, "model_train_s": 0.0})
+        protocol = {
+            "name": p.name, "dance": p.dance.name, "noise": p.noise,
+            "train_noise": train_spec.noise, "train": train_spec.name,
+            "train_frames": list(p.dance.train_frames), "test_frames": list(p.dance.test_frames),
+            "tests": [s.name for s in test_specs], "shared_model": shared,
+            "seed_model": {**_listed(seed_kw), "train_s": seed_train_s},
+            "volpose_model": {**_listed(vp_kw), "train_s": vp_train_s},
+            "settings": {},
+        }
+        protocols.append(protocol)
+        for method in _EXECUTION_ORDER:
+            t0 = time.perf_counter()
+            if method == "seed":
+                run = M.run_tracker("seed", seed_model, M.seed_params(), seed_tests,
+                                    seed=ctx.seed)
+                run_model, run_tests = seed_model, seed_tests
+            elif method == "volpose":
+                run = M.run_tracker("volpose", vp_model, M.TrackingParams(), vp_tests,
+                                    seed=ctx.seed)
+                run_model, run_tests = vp_model, vp_tests
+            else:
+                run = M.run_per_frame(method, vp_model, vp_tests, train_V=train_V,
+                                      train_A=train_A, regression=regression,
+                                      regression_s=regression_s)
+                run_model, run_tests = vp_model, vp_tests
+            evaluations = M.evaluate_run(run, run_model, run_tests)
+            ctx.stage(f"{p.name}: {method} ({run.fps:.0f} frames/s, compile "
+                      f"{run.compile_s:.1f} s), evaluate", t0)
+            model_s = seed_train_s if method == "seed" else vp_train_s
+            for k, c in enumerate(common):
+                rows.append({**c, "method": method, **M.summary(evaluations[k]),
+                             "n_estimated": int(run.has_estimate[k].sum()),
+                             "fps": float(run.fps), "compile_s": float(run.compile_s),
+                             "method_train_s": float(run.train_s),
+                             "model_train_s": float(model_s if method in M.TRACKERS
+                                                    or method == "backmap" else 0.0)})
+            protocol["settings"][method] = run.settings
+            if ctx.checkpoint is not None:  # a run that fails later keeps what it finished
+                ctx.checkpoint("accuracy", {"suite": "accuracy", "complete": False,
+                                            "protocols": _clean(protocols),
+                                            "rows": _clean(rows)})
+    return {"suite": "accuracy", "complete": True, "protocols": _clean(protocols),
+            "rows": _clean(rows)}
+
+
+def _listed(kw: dict) -> dict:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in kw.items()}
+
+
+def _clean(v):
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    return v
+
+
+def _fmt(v, digits: int) -> str:
+    return "n/a" if v is None else f"{v:.{digits}f}"
+
+
+TABLE_METHODS = ("mean pose", *M.METHODS, "oracle")
+#: The per-frame methods first, the trackers last (cheap, robust results are kept first).
+_EXECUTION_ORDER = (*M.PER_FRAME, "volpose", "seed")
+
+
+def accuracy_tables(doc: dict[str, Any]) -> str:
+    """Markdown: a summary (mean RMS per protocol and method) and one table per protocol."""
+    rows = doc["rows"]
+    names = [p["name"] for p in doc["protocols"]]
+    out = ["### Mean RMS joint-angle error (degrees) over the test subjects", "",
+           "| method | " + " | ".join(names) + " |",
+           "|---|" + "---:|" * len(names)]
+    for m in TABLE_METHODS:
+        cells = []
+        for name in names:
+            vals = [r["rms_deg"] for r in rows if r["protocol"] == name and r["method"] == m]
+            cells.append(_fmt(float(np.mean(vals)), 2) if vals else "n/a")
+        out.append(f"| {m} | " + " | ".join(cells) + " |")
+    out.append("")
+    for p in doc["protocols"]:
+        noise = (f"noise `{p['noise']}`" if p.get("train_noise", p["noise"]) == p["noise"]
+                 else f"test noise `{p['noise']}`, training noise `{p['train_noise']}`")
+        out += [f"### {p['name']} ({noise}; train `{p['train']}`)", "",
+                "| method | subject | RMS (deg) | geodesic (deg) | MPJPE (mm) | heading (deg) "
+                "| frames/s | compile (s) |",
+                "|---|---|---:|---:|---:|---:|---:|---:|"]
+        prow = [r for r in rows if r["protocol"] == p["name"]]
+        for m in TABLE_METHODS:
+            for r in (r for r in prow if r["method"] == m):
+                out.append(f"| {m} | {r['subject']} ({r['clothing']}) | {_fmt(r['rms_deg'], 2)} "
+                           f"| {_fmt(r['geodesic_deg'], 2)} | {_fmt(r['mpjpe_mm'], 1)} "
+                           f"| {_fmt(r['heading_deg'], 1)} | {_fmt(r['fps'], 0)} "
+                           f"| {_fmt(r['compile_s'], 1)} |")
+        out.append("")
+        models = []
+        for label, key in (("seed", "seed_model"), ("volpose", "volpose_model")):
+            m = p[key]
+            aug = f", {m['augment']} augmentation bodies" if "augment" in m else ""
+            models.append(f"{label}: descriptor {'x'.join(map(str, m['bins']))}, latent "
+                          f"{m['latent_dim']}{aug}, trained in {m['train_s']:.0f} s")
+        out += [("Models (one shared): " if p["shared_model"] else "Models: ")
+                + "; ".join(models) + ".", ""]
+    return "\n".join(out)

@@ -30,9 +30,15 @@ same turned by half a turn, and a window around the previous heading can never c
 front-back mistake made at the first frame. So half of the candidates are centred on the
 previous heading and half on the opposite one, and a two-state hidden Markov model on "which
 side is right" (switching probability ``switch_prob`` per frame) accumulates the evidence of
-both windows frame after frame: the evidence of a side is the log of the mean over particles of
-their best weight in its window. The tracker turns round only when the accumulated evidence
-says so, not on one ambiguous frame. The log-odds of the current side ride in ``aux["side"]``.
+both windows frame after frame. The evidence of a side is its best heading term,
+``-min e / w`` over its window (not the particles' distance term, which favours whichever side
+the particles have been following, right or wrong). The tracker turns round only when the
+accumulated evidence says so, not on one ambiguous frame; the log-odds of the current side ride
+in ``aux["side"]``. Measured on the demo's chicken captures (tracker/demo.py, a model with
+augmentation): the performer whose tracking started turned round was set right within 5
+frames; mean heading error 63-72 -> 41-45 degrees on the two subjects that started wrong.
+
+
 ``reinit`` searches the whole circle (``n_search`` candidates), takes the candidate with the
 smallest ``e`` and places the particles around its back-mapped point: used for the first frame
 and whenever the tracker has lost the person.

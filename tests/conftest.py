@@ -34,3 +34,13 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip("../shared/data is absent (it is not part of the repository)")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def quick_bench(tmp_path_factory):
+    """One ``volpose bench --quick`` run, ``(folder, exit code)``, shared by tests/test_bench.py
+    and notebook 03 (a quick bench is minutes of compilation on two cores)."""
+    from tracker.cli import main
+
+    out = tmp_path_factory.mktemp("bench")
+    return out, main(["bench", "--quick", "--out", str(out)])

@@ -13,9 +13,8 @@ from tracker.cli import main
 
 
 @pytest.fixture(scope="module")
-def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int]:
-    out = tmp_path_factory.mktemp("bench")
-    return out, main(["bench", "--quick", "--out", str(out)])
+def quick_run(quick_bench) -> tuple[Path, int]:
+    return quick_bench  # tests/conftest.py: one quick run per session
 
 
 @pytest.mark.slow

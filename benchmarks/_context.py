@@ -153,14 +153,11 @@ def machine_info() -> dict[str, Any]:
 
 
 def atomic_text(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary sibling and ``os.replace``."""
-    from tracker.output import atomic_output
+    """:func:`tracker.output.atomic_text`, creating the folder first."""
+    from tracker.output import atomic_text as write
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_output(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
-    return path
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return write(path, text)
 
 
 def _dparams_key(dp) -> tuple:

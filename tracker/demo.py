@@ -450,14 +450,6 @@ def _machine() -> dict[str, Any]:
     }
 
 
-def _atomic_text(path: Path, text: str) -> Path:
-    from tracker.output import atomic_output
-
-    with atomic_output(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
-    return path
-
-
 @dataclass
 class _Run:
     """Mutable book-keeping of one run (private): stage clock, results, figures, report."""
@@ -729,6 +721,8 @@ def _per_joint_figure(run: _Run, dance: Dance, result: SubjectResult) -> Path:
 
 
 def _write_report(run: _Run, path: Path, *, complete: bool) -> Path:
+    from tracker.output import atomic_text
+
     s = run.settings
     total = run.elapsed()
     done, planned = len(run.results), s.n_tests
@@ -821,9 +815,9 @@ def _write_report(run: _Run, path: Path, *, complete: bool) -> Path:
         "skeleton), `frames.json`, `metrics.json`. All numbers: `results.json`.",
         "",
     ]
-    _atomic_text(run.out / "results.json", json.dumps(_results_doc(run, complete), indent=1,
+    atomic_text(run.out / "results.json", json.dumps(_results_doc(run, complete), indent=1,
                                                       allow_nan=False) + "\n")
-    return _atomic_text(path, "\n".join(lines))
+    return atomic_text(path, "\n".join(lines))
 
 
 def _results_doc(run: _Run, complete: bool) -> dict[str, Any]:

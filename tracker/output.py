@@ -52,6 +52,7 @@ __all__ = [
     "frames_record",
     "write_frames_json",
     "atomic_output",
+    "atomic_text",
 ]
 
 #: Suffixes :func:`write_estimate` can write.
@@ -227,6 +228,14 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` through :func:`atomic_output`; returns the path."""
+    path = Path(path)
+    with atomic_output(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return path
 
 
 def skeleton_path_for(amc: str | os.PathLike) -> Path:

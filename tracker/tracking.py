@@ -122,9 +122,10 @@ class TrackingParams:
     pose_estimate : {"particles", "mean"}
         ``"particles"`` (default): the weighted mean over the particles of each particle's
         regressed pose latent (the posterior mean of the pose); ``"mean"``: the pose regressed
-        from the weighted mean of the particles (the seed). Measured on the demo's captures
-        (train one performer, test another as three presets, 300 frames each): salsa 19.3 ->
-        17.4 degrees mean RMS, chicken 12.5 -> 12.6.
+        from the weighted mean of the particles (the seed). Measured once on the demo's
+        captures with ``"mean"`` against ``"particles"`` (same models, a script not shipped):
+        salsa 19.3 -> 17.4 degrees mean RMS, chicken 12.5 -> 12.6; ``volpose bench`` compares
+        the seed's configuration, which uses ``"mean"``.
     """
 
     n_particles: int = 200

@@ -14,10 +14,10 @@ training capture is also rendered by the studio on ``k`` random bodies in each c
 (:mod:`studio.augment`), through the capture's own cameras, then carved and described like the
 real frames. Those descriptors join the back-mapping GP's training set (and the tracker's
 nearest-descriptor heading term), each mapped to the latent point of the real frame it copies;
-the GPDM itself is fitted on the real frames only. Measured on the demo's captures (train one
-performer in a skirt, test another performer as three other presets): the azimuth search's
-front-back decision was right on 0% of the frames of the performer in other clothes without
-augmentation and on 97-98% with 3-6 bodies (nearest-descriptor heading within 30 degrees).
+the GPDM itself is fitted on the real frames only. On the demo's chicken dance the performer
+in other clothes (petite, kimono) was tracked turned round without augmentation (heading error
+170 degrees, 14.2 degrees RMS) and is not with it (6.4 degrees heading, 11.2 RMS: ``volpose
+demo``'s table before and after); ``volpose bench`` compares the seed's unaugmented model.
 """
 
 from __future__ import annotations

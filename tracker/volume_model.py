@@ -34,9 +34,10 @@ both windows frame after frame. The evidence of a side is its best heading term,
 ``-min e / w`` over its window (not the particles' distance term, which favours whichever side
 the particles have been following, right or wrong). The tracker turns round only when the
 accumulated evidence says so, not on one ambiguous frame; the log-odds of the current side ride
-in ``aux["side"]``. Measured on the demo's chicken captures (tracker/demo.py, a model with
-augmentation): the performer whose tracking started turned round was set right within 5
-frames; mean heading error 63-72 -> 41-45 degrees on the two subjects that started wrong.
+in ``aux["side"]``. Measured once on the demo's chicken captures (a model with augmentation,
+``TrackingParams(front_back=False)`` against the default, by a script not shipped): the mean
+heading error of the two subjects whose tracking started turned round fell from 63-72 to 41-45
+degrees. tests/tracker/test_tracking.py checks a wrong start is turned round.
 
 
 ``reinit`` searches the whole circle (``n_search`` candidates), takes the candidate with the

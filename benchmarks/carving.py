@@ -65,6 +65,10 @@ def run(voxels=(0.02, 0.01), repeats: int = 20, n_scenes: int = 4, ref_frames: i
         row = {"voxel_m": voxel, "grid": list(tables.spec.shape), "box": list(tables.spec.box),
                "levels": tables.n_levels, "caps": list(tables.caps),
                "table_mib": tables.nbytes / 2**20, "table_build_s": build_s}
+        # Carve every scene once: a level whose capacity is too small for them grows here
+        # (as it would on a capture's first frames), before anything is timed.
+        carve_batch(sils, tables)
+        row["caps_after_growth"] = list(tables.caps)
         for batch in (1, 8):
             frames = sils[np.arange(batch) % n_scenes]
             x = device_silhouettes(frames)

@@ -11,7 +11,9 @@ time is that of a cold process and is reported apart from run time. The headline
 single-threaded: on this shared 2-core machine it was 10-20x faster than the default under load
 (see the threads rows). Peer: GPy's GPLVM (no dynamics) with scipy's L-BFGS-B at the same
 evaluation budgets, under the same thread setting, when GPy is importable (a bench-only extra);
-otherwise its row says "skipped".
+otherwise its row says "skipped". Ratios are given in wall time and in process CPU time (the
+fits and the peer run one after the other, so other users' load can differ between them).
+Every subprocess applies ``tracker.runtime.configure_cpu`` (synchronous JAX CPU dispatch).
 """
 
 from __future__ import annotations
@@ -49,7 +51,13 @@ def _env(setting: str) -> dict:
 def _in_subprocess(call: str, setting: str) -> dict:
     """``benchmarks.gpdm.<call>`` in a fresh interpreter under a thread setting; its JSON."""
     fn = call.split("(")[0]
-    code = f"import json; from benchmarks.gpdm import {fn}; print(json.dumps({call}))"
+    # volpose's CPU runtime settings (synchronous dispatch) before JAX starts; the thread
+    # variables stay those of the setting (single_thread=False keeps the "default" pools).
+    code = (
+        "import json; from tracker.runtime import configure_cpu; "
+        "configure_cpu(single_thread=False); "
+        f"from benchmarks.gpdm import {fn}; print(json.dumps({call}))"
+    )
     res = subprocess.run(
         [sys.executable, "-c", code],
         env=_env(setting),
@@ -73,11 +81,13 @@ def _data(n: int, D: int, seed: int):
 
 def _fit_probe(n: int, D: int, d: int, seed: int, runs: list) -> dict:
     """Run in a subprocess: GPDM fits ``[(optimiser, budget), ...]`` (compile reused)."""
+    import jax
+
     import gpdm_jax  # noqa: F401
     from gpdm_jax import GPDM
 
     Y, segments = _data(n, D, seed)
-    out = {}
+    out: dict = {"async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"])}
     for opt, budget in runs:
         t0, c0 = time.perf_counter(), time.process_time()
         m = GPDM(d, balanced=True, optimiser=opt, max_iters=budget, progress=False, seed=seed)
@@ -90,6 +100,7 @@ def _fit_probe(n: int, D: int, d: int, seed: int, runs: list) -> dict:
             # far less sensitive than wall time to other users' load on the shared cores.
             "cpu_s": time.process_time() - c0,
             "compile_s": m.compile_s_,
+            "compile_cpu_s": m.compile_cpu_s_,
             "run_s": m.run_s_,
             "iterations": m.n_iter_,
             "evaluations": m.n_evals_,
@@ -187,12 +198,13 @@ def _gpy_probe(n: int, D: int, d: int, seed: int, budgets: list[int]) -> dict:
             warnings.simplefilter("ignore")
             m = GPy.models.GPLVM(Y, d, init="PCA", kernel=GPy.kern.RBF(d) + GPy.kern.White(d))
             f0 = float(m.objective_function())
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             m.optimize("lbfgsb", max_iters=budget, messages=False)
-            run_s = time.perf_counter() - t0
+            run_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         opt = m.optimization_runs[-1]
         out[str(budget)] = {
             "run_s": run_s,
+            "cpu_s": cpu_s,
             "evaluations": int(opt.funct_eval),
             "status": str(opt.status),
             "objective_start": f0,
@@ -274,11 +286,20 @@ def run(args: argparse.Namespace) -> dict:
     if "skipped" not in peer:
         # Same evaluation budget, same thread setting: our compile + run against GPy's run
         # (GPy compiles nothing). The first L-BFGS fit pays the compile, later ones reuse it.
-        compile_s = max(f["compile_s"] for k, f in best.items() if k.startswith("lbfgs-"))
+        # CPU seconds as well: other users' load on the shared cores inflates wall time, and
+        # the two programs run at different moments.
+        lb = {k: f for k, f in best.items() if k.startswith("lbfgs-")}
+        compile_s = max(f["compile_s"] for f in lb.values())
+        compile_cpu = max(f["compile_cpu_s"] for f in lb.values())
         peer["ratio_volpose_over_gpy"] = {
             str(b): {
                 "with_compile": (compile_s + best[f"lbfgs-{b}"]["run_s"]) / peer[str(b)]["run_s"],
                 "run_only": best[f"lbfgs-{b}"]["run_s"] / peer[str(b)]["run_s"],
+                # cpu_s of a fit includes its own compile (zero once cached): add the first's
+                "cpu_with_compile": (
+                    best[f"lbfgs-{b}"]["cpu_s"] - best[f"lbfgs-{b}"]["compile_cpu_s"] + compile_cpu
+                )
+                / peer[str(b)]["cpu_s"],
             }
             for b in budgets
         }
@@ -334,19 +355,21 @@ def table(r: dict) -> str:
         f"end {m['loadavg_end'][0]:.1f}"
     ]
     lines.append(
-        f"{'fit':<12}{'compile s':>10}{'run s':>9}{'cpu s':>8}{'iters':>7}{'evals':>7}"
+        f"{'fit':<12}{'compile s':>10}{'(cpu)':>7}{'run s':>9}{'cpu s':>8}{'iters':>7}{'evals':>7}"
         f"{'start obj':>14}{'final obj':>14}"
     )
     for setting, fits in r["fit"].items():
+        dispatch = {True: "asynchronous", False: "synchronous"}.get(fits.get("async_dispatch"))
         lines.append(
-            f"-- threads {setting}: {_flags(fits['threads'])}; load after "
-            f"{fits['loadavg_after'][0]:.1f}"
+            f"-- threads {setting}: {_flags(fits['threads'])}; JAX CPU dispatch {dispatch}; "
+            f"load after {fits['loadavg_after'][0]:.1f}"
         )
         for name, f in fits.items():
             if not isinstance(f, dict) or "run_s" not in f:
                 continue
             lines.append(
-                f"{name:<12}{f['compile_s']:>10.2f}{f['run_s']:>9.2f}{f['cpu_s']:>8.2f}"
+                f"{name:<12}{f['compile_s']:>10.2f}{f['compile_cpu_s']:>7.2f}{f['run_s']:>9.2f}"
+                f"{f['cpu_s']:>8.2f}"
                 f"{f['iterations']:>7d}"
                 f"{f['evaluations']:>7d}{f['objective_start']:>14.2f}{f['objective']:>14.2f}"
             )
@@ -364,14 +387,16 @@ def table(r: dict) -> str:
             if isinstance(p, dict) and "run_s" in p:
                 lines.append(
                     f"peer GPy {peer['version']} GPLVM (no dynamics), L-BFGS-B budget {b}, "
-                    f"threads {peer['threads']}: run {p['run_s']:.2f} s, {p['evaluations']} "
+                    f"threads {peer['threads']}: run {p['run_s']:.2f} s (cpu {p['cpu_s']:.2f} s), "
+                    f"{p['evaluations']} "
                     f"evaluations ({p['status']}), its objective {p['objective_start']:.2f} -> "
                     f"{p['objective']:.2f}"
                 )
         for b, ratio in peer["ratio_volpose_over_gpy"].items():
             lines.append(
                 f"volpose / GPy time at budget {b}: {ratio['with_compile']:.2f} with our compile, "
-                f"{ratio['run_only']:.2f} run only"
+                f"{ratio['run_only']:.2f} run only; CPU time with our compile "
+                f"{ratio['cpu_with_compile']:.2f}"
             )
     lines.append(f"predictions in the parent process: {_flags(m)}")
     for name, p in r["predict"].items():
@@ -410,7 +435,12 @@ def main(argv: list[str] | None = None) -> int:
         help="thread settings to fit under (the first is the headline and the peer's)",
     )
     args = ap.parse_args(argv)
+    from tracker.runtime import configure_cpu
+
+    # Before the parent's first JAX computation (its predictions); subprocesses do the same.
+    runtime = configure_cpu()
     r = run(args)
+    r["machine"]["runtime"] = {k: runtime[k] for k in ("async_dispatch", "xla_flags")}
     print(table(r))
     if args.out is not None:
         print(f"wrote {write_json(args.out, 'gpdm.json', r)}")

@@ -191,6 +191,7 @@ def _machine() -> dict:
     return {"cpu_count": os.cpu_count(), "cores_available": len(os.sched_getaffinity(0)),
             "platform": platform.platform(), "jax": jax.__version__,
             "device": str(jax.devices()[0]), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"]),
             "x64": bool(jax.config.jax_enable_x64)}
 
 
@@ -234,10 +235,11 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         if save_model is not None:
             model.save(save_model)
     # volpose's default configuration, and the seed-shaped one (one window around the previous
-    # heading, the pose of the weighted mean latent): the computation the numpy loop repeats.
+    # heading, the back-mapping GP, the pose of the weighted mean latent): the computation the
+    # numpy loop repeats.
     tp_default = TrackingParams(n_particles=n_particles, n_psi=n_psi)
     tp = TrackingParams(n_particles=n_particles, n_psi=n_psi, heading_search="window",
-                        front_back=False, pose_estimate="mean")
+                        front_back=False, back_mapping="gp", pose_estimate="mean")
     default_tracker = VolumeTracker(model, tp_default)
     tracker = VolumeTracker(model, tp)
     dp = descriptor_params_of(model)
@@ -344,7 +346,7 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
                   "median_heading_error_deg": float(np.median(heading_err))},
         "step": {"compile_s": compile_step, "median_ms": step_ms, "fps": 1e3 / step_ms,
                  "cpu_ms_per_frame": 1e3 * cpu_step, "frames": n_frames,
-                 "config": "seed-shaped: one window, pose of the mean latent"},
+                 "config": "seed-shaped: one window, back-mapping GP, pose of the mean latent"},
         "step_default": {"compile_s": d_compile, "median_ms": d_ms, "fps": 1e3 / d_ms,
                          "cpu_ms_per_frame": 1e3 * d_cpu, "frames": n_frames,
                          "median_heading_error_deg": float(np.median(d_err)),
@@ -380,6 +382,7 @@ def _table(r: dict) -> str:
         f"{s['capacity']} voxels",
         f"machine: {m['cpu_count']} CPUs ({m['cores_available']} available), {m['device']}, "
         f"jax {m['jax']}, XLA_FLAGS={m['xla_flags'] or '(default: XLA multi-threaded)'}, "
+        f"{'asynchronous' if m['async_dispatch'] else 'synchronous'} dispatch, "
         f"load average {r['load_average_before'][0]:.2f} -> {r['load_average_after'][0]:.2f}",
         "",
         f"{'path':<34}{'compile s':>10}{'median ms/frame':>17}{'frames/s':>11}{'cpu ms/frame':>14}",
@@ -407,6 +410,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="60 frames, 2 sequences, 3 numpy frames")
     ap.add_argument("--single-thread", action="store_true", help="pin XLA to one thread")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--async-dispatch", action="store_true",
+                    help="keep JAX's asynchronous CPU dispatch (default: synchronous, as the "
+                    "volpose command runs; tracker/runtime.py)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     if args.single_thread:
@@ -414,6 +420,9 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit("--single-thread must be set before JAX is imported")
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " "
                                    + SINGLE_THREAD_FLAGS).strip()
+    from tracker.runtime import configure_cpu
+
+    configure_cpu(single_thread=False, async_dispatch=args.async_dispatch)
     if args.quick:
         args.frames, args.sequences, args.numpy_frames = 60, 2, 3
     r = run(args.model, args.particles, args.psi, args.frames, args.sequences,

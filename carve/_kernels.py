@@ -156,8 +156,10 @@ def _carve_one(words, max_missing, pix, valid, cell_base, rects, *, tile, block,
                grid_shape):
     """Coarse-to-fine carving of one frame (words (n_views, H, W // 4) uint32).
 
-    Returns the occupied grid indices (caps[0] * B,) int32 padded with ``n_grid``, and an
-    overflow flag (some level had more survivors than its capacity).
+    Returns the occupied grid indices (caps[0] * B,) int32 padded with ``n_grid``, and the
+    surviving cells of each level (len(caps),) int32 in the order of ``caps``: more than the
+    capacity is an overflow (levels below an overflowing one saw only part of their
+    candidates, so their counts are lower bounds).
     """
     n_children = block**3
     n_grid = grid_shape[0] * grid_shape[1] * grid_shape[2]
@@ -167,11 +169,11 @@ def _carve_one(words, max_missing, pix, valid, cell_base, rects, *, tile, block,
     row = 32 if n_top >= 1024 else 8
     alive = jnp.pad(alive, (0, -n_top % row)).reshape(-1, row)
     parents_prev = None  # cell ids of the level whose children ``alive`` covers
-    overflow = jnp.zeros((), dtype=bool)
+    counts = [None] * len(caps)
     for level in range(len(rects) - 1, -1, -1):
         cap = caps[level]
         pos, count = _compact(alive, cap)
-        overflow = overflow | (count > cap)
+        counts[level] = count
         keep = jnp.arange(cap, dtype=jnp.int32) < count
         # Ids of the surviving cells of level ``level + 1``.
         if parents_prev is None:
@@ -185,7 +187,7 @@ def _carve_one(words, max_missing, pix, valid, cell_base, rects, *, tile, block,
     occ = keep[:, None] & _voxels_occupied(_pixels(words), pix[parents], valid[parents],
                                            max_missing)
     gidx = cell_base[parents][:, None] + child_offsets(grid_shape, block)[None, :]
-    return jnp.where(occ, gidx, n_grid).reshape(-1), overflow
+    return jnp.where(occ, gidx, n_grid).reshape(-1), jnp.stack(counts).astype(jnp.int32)
 
 
 @partial(jax.jit, static_argnames=("tile", "block", "caps", "grid_shape"))
@@ -194,7 +196,8 @@ def carve_frames(sils, max_missing, pix, valid, cell_base, rects, *, tile, block
     """Coarse-to-fine carving of a batch, frame after frame inside one call (``lax.map``).
 
     sils (n_frames, n_views, H, W // 4) uint32, max_missing () int32 ->
-    occupied grid indices (n_frames, caps[0] * block**3) int32, overflow (n_frames,) bool.
+    occupied grid indices (n_frames, caps[0] * block**3) int32, surviving cells
+    (n_frames, len(caps)) int32 per level (see :func:`_carve_one`).
     """
     one = partial(_carve_one, max_missing=max_missing, pix=pix, valid=valid,
                   cell_base=cell_base, rects=rects, tile=tile, block=block, caps=caps,

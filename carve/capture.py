@@ -54,6 +54,7 @@ import numpy as np
 
 from carve.calibration import Calibration, read_calibration, write_calibration
 from carve.cameras import Camera
+from carve.hull import aligned_empty
 
 if TYPE_CHECKING:  # mocap is imported lazily: capture folders work without ground truth
     from mocap import Motion
@@ -149,8 +150,10 @@ class Capture:
 
     def _submit(self, pool: ThreadPoolExecutor, i: int) -> tuple[np.ndarray, list[Future]]:
         height, width = self.image_shape
-        same_size = all(c.height == height and c.width == width for c in self.cameras)
-        frame = (np.empty if same_size else np.zeros)((self.n_views, height, width), bool)
+        # Aligned, so that carving takes the decoded frame without copying it.
+        frame = aligned_empty((self.n_views, height, width), bool)
+        if not all(c.height == height and c.width == width for c in self.cameras):
+            frame.fill(False)  # smaller images are padded with False
         futures = [
             pool.submit(_decode_into, self.silhouette_path(cam.name, i), cam, frame[k])
             for k, cam in enumerate(self.cameras)

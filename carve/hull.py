@@ -78,6 +78,7 @@ __all__ = [
     "carve_dense",
     "carve_indices",
     "carve_occupancy",
+    "aligned_empty",
     "device_silhouettes",
     "surface_voxels",
     "voxel_pixels",
@@ -110,22 +111,26 @@ class CarvingParams:
     capacity : tuple of float
         Volume (m^3) of the surviving cells the kernel holds at levels 1, 2, 3, ... (the last
         value repeats). The kernel always processes the full capacity, so this trades speed for
-        the hull size a frame may have before falling back to dense carving. The default
-        ``(0.5, 4.0, 16.0)`` holds a person in loose clothing (a body-like test scene needs
-        about 0.3 m^3 of 8 cm cells and 2.3 m^3 of 32 cm cells at 2 cm voxels).
+        the hull size a frame may have before growing (``max_growth``). The default
+        ``(0.32, 6.0, 16.0)`` holds a person in tight clothing in an 8-camera ring (the
+        simulated 1024 x 768 capture of benchmarks/end_to_end.py needs up to 0.27 m^3 of 8 cm
+        cells and 4.9 m^3 of 32 cm cells at 2 cm voxels); a bigger hull grows the overflowing
+        level once (one recompilation). The level-1 capacity is most of the kernel's cost:
+        0.5 m^3 cost 3.6 ms a frame there against 2.8 ms for 0.3 m^3 (2-core CPU, load 7).
     z_range : (float, float)
         Heights of the default box (DESIGN.md section 4).
     max_growth : int
-        When a frame overflows the capacities, double them (one recompilation, then the fast
-        path again) up to this many times before falling back to dense carving with a
-        :class:`CapacityWarning` (default 3: up to 8x).
+        When a frame overflows the capacities, grow those of the levels that overflowed to a
+        quarter more than the frame needed, at least doubling them (one recompilation, then
+        the fast path again), up to this many times in all before falling back to dense
+        carving with a :class:`CapacityWarning` (default 3).
     """
 
     min_views: int = 2
     block: int = 4
     tile: int = 8
     top_cells: int = 4096
-    capacity: tuple[float, ...] = (0.5, 4.0, 16.0)
+    capacity: tuple[float, ...] = (0.32, 6.0, 16.0)
     z_range: tuple[float, float] = (0.0, 2.2)
     max_growth: int = 3
 
@@ -467,19 +472,49 @@ def _grids(occ: np.ndarray, tables: CarvingTables, flats=None) -> tuple[VoxelGri
     return tuple(grids)
 
 
+#: Byte alignment at which XLA:CPU takes a host array without copying it.
+ALIGNMENT = 64
+
+
+def aligned_empty(shape: Sequence[int], dtype=bool) -> np.ndarray:
+    """An uninitialised C-ordered array whose data starts on a :data:`ALIGNMENT` boundary.
+
+    Silhouettes decoded into such an array reach the carving kernel without a copy (numpy's
+    own allocations are 16-byte aligned, and JAX copies those: 4.4 ms for one frame of
+    8 x 1024 x 768 masks against 0.1 ms aligned, 2-core CPU, load 4).
+    """
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    raw = np.empty(n + ALIGNMENT, dtype=np.uint8)
+    start = -raw.ctypes.data % ALIGNMENT
+    return raw[start:start + n].view(dtype).reshape(tuple(shape))
+
+
+def _words(silhouettes: np.ndarray, copy: bool) -> np.ndarray:
+    """(..., H, ceil(W / 4)) uint32 view of bool silhouettes' bytes, 64-byte aligned; a copy
+    only when asked, or when the input is not already laid out (and aligned) that way."""
+    sils = np.asarray(silhouettes, dtype=bool)
+    width = sils.shape[-1]
+    ready = (sils.flags.c_contiguous and width % 4 == 0
+             and sils.ctypes.data % ALIGNMENT == 0)
+    if copy or not ready:
+        out = aligned_empty((*sils.shape[:-1], -(-width // 4) * 4), bool)
+        out[..., :width] = sils
+        out[..., width:] = False
+        sils = out
+    return sils.view(np.uint8).view(np.uint32)
+
+
 def device_silhouettes(silhouettes: np.ndarray):
     """Silhouettes ``(..., H, W) bool`` on the device as the kernels take them.
 
     The bool array's bytes, 4 pixels per uint32 word: ``(..., H, ceil(W / 4)) uint32`` (no
-    conversion pass; images whose width is not a multiple of 4 are padded with False).
+    conversion pass; images whose width is not a multiple of 4 are padded with False). The
+    result owns a copy (later changes to ``silhouettes`` do not reach it).
     """
     import jax
 
-    sils = np.ascontiguousarray(silhouettes, dtype=bool)
-    if sils.shape[-1] % 4:
-        pad = [(0, 0)] * (sils.ndim - 1) + [(0, 4 - sils.shape[-1] % 4)]
-        sils = np.pad(sils, pad)
-    return jax.device_put(sils.view(np.uint8).view(np.uint32))
+    return jax.device_put(_words(silhouettes, copy=True))
 
 
 def carve_indices(silhouettes, tables: CarvingTables, *, max_missing: int = 0):
@@ -499,6 +534,15 @@ def carve_indices(silhouettes, tables: CarvingTables, *, max_missing: int = 0):
     overflow : (n_frames,) bool jax.Array
         True where a frame exceeded the capacity (its indices are incomplete).
     """
+    import jax.numpy as jnp
+
+    indices, counts = _carve_levels(silhouettes, tables, max_missing)
+    return indices, jnp.any(counts > jnp.asarray(tables.caps, jnp.int32), axis=-1)
+
+
+def _carve_levels(silhouettes, tables: CarvingTables, max_missing: int):
+    """:func:`carve_indices` with the surviving cells of each level: (n_frames, n_levels)
+    int32 (an overflow where more than ``tables.caps``)."""
     import jax.numpy as jnp
 
     from carve import _kernels
@@ -535,19 +579,27 @@ def _carve(silhouettes, tables: CarvingTables, max_missing: int):
     n_frames, n_grid = sils.shape[0], tables.spec.n_voxels
     if n_frames == 0:
         return np.zeros((0, *tables.spec.shape), dtype=bool), []
-    device = device_silhouettes(sils)
-    indices, overflow = carve_indices(device, tables, max_missing=k)
-    overflow = np.asarray(overflow)
-    # A hull bigger than the capacities: grow them (the tables remember it, so only the first
-    # such frame pays a recompilation), then fall back to dense carving if still too small.
-    while overflow.any() and tables.growth < tables.params.max_growth:
-        grown = tuple(min(m, 2 * c) for c, m in zip(tables.caps, tables.max_caps, strict=True))
+    import jax
+
+    # The silhouettes' own memory when it is aligned (zero-copy: the device array lives only
+    # inside this call, while the caller's array cannot change), else one aligned copy.
+    device = jax.device_put(_words(sils, copy=False))
+    indices, counts = _carve_levels(device, tables, k)
+    counts = np.asarray(counts)
+    # A hull bigger than the capacities: grow those of the levels that overflowed (the tables
+    # remember it, so only the first such frame pays a recompilation; growing every level
+    # would make the fine level, the kernel's main cost, pay for a coarse level's overflow),
+    # then fall back to dense carving if still too small.
+    while (counts > tables.caps).any() and tables.growth < tables.params.max_growth:
+        grown = tuple(_grown(c, m, n) for c, m, n in
+                      zip(tables.caps, tables.max_caps, counts.max(axis=0), strict=True))
         if grown == tables.caps:
             break
         object.__setattr__(tables, "caps", grown)
         object.__setattr__(tables, "growth", tables.growth + 1)
-        indices, overflow = carve_indices(device, tables, max_missing=k)
-        overflow = np.asarray(overflow)
+        indices, counts = _carve_levels(device, tables, k)
+        counts = np.asarray(counts)
+    overflow = (counts > tables.caps).any(axis=1)
     indices = np.asarray(indices)
     # Scatter on the host: a lazily zeroed array plus a few thousand writes per frame is
     # cheaper than shipping a dense grid back from the device.
@@ -569,6 +621,14 @@ def _carve(silhouettes, tables: CarvingTables, max_missing: int):
     flats = [None if overflow[f] else np.sort(row[row < n_grid]).astype(np.int64)
              for f, row in enumerate(indices)]
     return occ.reshape(-1, *tables.spec.shape), flats
+
+
+def _grown(cap: int, most: int, count: int) -> int:
+    """A level's capacity after an overflow of ``count`` cells: at least double, and a quarter
+    more than the count (a lower bound below an overflowing level), at most every cell."""
+    if count <= cap:
+        return cap
+    return int(min(most, max(2 * cap, math.ceil(1.25 * count))))
 
 
 def _dense(sils: np.ndarray, tables: CarvingTables, k: int) -> np.ndarray:

@@ -60,13 +60,15 @@ OBS_KERNEL = ("rbf", "white")
 DYN_KERNEL = ("rbf", "linear", "white")
 
 
-def _triu_inverse(U: jax.Array, base: int = 96) -> jax.Array:
+def _triu_inverse(U: jax.Array, base: int = 192) -> jax.Array:
     """Inverse of the upper-triangular ``U (n, n)`` by 2 x 2 blocks (recursion depth static).
 
     ``[[A, C], [0, B]]^-1 = [[A^-1, -A^-1 C B^-1], [0, B^-1]]``: the work goes into plain
     matrix products, which XLA's CPU backend runs several times faster than one triangular
     solve with n right-hand sides (n = 350, one core: ~1 ms against ~4 ms); blocks of at most
-    ``base`` rows use a triangular solve.
+    ``base`` rows use a triangular solve. One level (two 175-row solves at n = 350) runs as fast
+    as two levels (four 88-row solves) and compiles to half the kernels: 0.4 against 0.7 s of
+    compile for Cholesky + inverse, ~7 ms either way (one core, under load).
     """
     n = U.shape[0]
     if n <= base:
@@ -100,13 +102,15 @@ def _chol_logdet_quad_jvp(primals, tangents):
     K, B = primals
     dK, dB = tangents
     L = jnp.linalg.cholesky(K)
-    Z = solve_triangular(L, B, lower=True)
     # K^-1 = U^-1 U^-T with U = L^T; products in the A @ B and A @ B.T forms, which XLA's CPU
     # dot runs 2-3x faster than A.T @ B.
     Ui = _triu_inverse(L.T)
     Kinv = Ui @ Ui.T
-    A = Ui @ Z  # K^-1 B
-    out = (2.0 * jnp.sum(jnp.log(jnp.diag(L))), jnp.sum(Z * Z, axis=0))
+    # The gradient needs K^-1 anyway, so the quadratic forms come from it with one matrix
+    # product instead of a triangular solve with p right-hand sides (XLA:CPU's triangular solve
+    # is several times slower than its product; the values agree to rounding, ~1e-15 relative).
+    A = Kinv @ B
+    out = (2.0 * jnp.sum(jnp.log(jnp.diag(L))), jnp.sum(B * A, axis=0))
     d_logdet = jnp.sum(Kinv * dK)
     d_q = 2.0 * jnp.sum(A * dB, axis=0) - jnp.sum(A * (dK @ A), axis=0)
     return out, (d_logdet, d_q)

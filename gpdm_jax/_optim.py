@@ -2,11 +2,11 @@
 
 ``optx.minimise`` runs to the end inside one XLA while-loop and returns only the final point. We
 use optimistix's interactive API instead (``solver.init`` / ``solver.step`` /
-``solver.terminate``): a jitted ``lax.scan`` runs ``chunk`` solver steps at a time and records the
-objective of the last accepted point after each step; a Python loop over chunks updates a tqdm
-bar and stops when the solver terminates or the step budget is spent. The chunk function is
-compiled once per (solver, objective, shapes) and its compile time is reported apart from the run
-time.
+``solver.terminate``): a jitted ``lax.while_loop`` runs up to ``chunk`` solver steps at a time and
+records the objective of the last accepted point after each step; a Python loop over chunks
+updates a tqdm bar and stops when the solver terminates or the step budget is spent. The chunk
+function is compiled once per (solver, objective, shapes), with :data:`CPU_COMPILER_OPTIONS`, and
+its compile time is reported apart from the run time.
 
 A solver "step" is one objective-and-gradient evaluation (a line-search trial); ``n_iter`` counts
 accepted steps, which is what the history is indexed by.
@@ -82,6 +82,9 @@ class MinimiseResult:
         The solver's own termination test fired before the budget ran out.
     compile_s, run_s : float
         Seconds compiling the chunk function and running the steps (excluding compilation).
+    compile_cpu_s : float
+        CPU seconds of this process spent compiling (less sensitive than ``compile_s`` to other
+        users' load on shared cores).
     """
 
     y: Any
@@ -92,6 +95,7 @@ class MinimiseResult:
     converged: bool
     compile_s: float
     run_s: float
+    compile_cpu_s: float = 0.0
 
 
 class _Flat(eqx.Module):
@@ -109,6 +113,26 @@ _OPTIONS: dict[str, Any] = {}
 _TAGS: frozenset = frozenset()
 
 
+# XLA:CPU options for the solver's programs. XLA's older elemental emitters compile the GPDM
+# chunk in about half the time of its default MLIR fusion emitters (compile CPU seconds 4.8
+# against 10.4, N = 350, one core, load ~5) at the same run time: the step's time goes into
+# matrix products and LAPACK calls, not into the generated elementwise kernels. A jaxlib that
+# no longer knows the option compiles with its defaults.
+CPU_COMPILER_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False}
+
+
+def _compile(lowered: Any) -> Any:
+    """``lowered.compile()`` with :data:`CPU_COMPILER_OPTIONS` on the CPU backend."""
+    if jax.default_backend() != "cpu" or not CPU_COMPILER_OPTIONS:
+        return lowered.compile()
+    try:
+        return lowered.compile(compiler_options=CPU_COMPILER_OPTIONS)
+    except jax.errors.JaxRuntimeError as e:  # a jaxlib without the option
+        if "compile option" not in str(e):
+            raise
+        return lowered.compile()
+
+
 def _shape_key(tree: Any) -> Any:
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     return treedef, tuple((np.shape(x), jnp.asarray(x).dtype.str) for x in leaves)
@@ -124,7 +148,7 @@ def _compiled(solver, fn, chunk: int, y, args):
     """
     key = (solver, fn, chunk, _shape_key(y), _shape_key(args))
     if key in _CACHE:
-        return _CACHE[key], 0.0
+        return _CACHE[key], 0.0, 0.0
     y, unravel = ravel_pytree(y)
     fn = _Flat(fn, unravel)
     f_struct, aux_struct = jax.eval_shape(fn, y, args)
@@ -142,41 +166,47 @@ def _compiled(solver, fn, chunk: int, y, args):
         return static_state(y, args)[0]
 
     def run_chunk(y, dyn, done, limit, args):
-        """Up to ``limit`` (<= chunk) solver steps; stops early once the solver terminates."""
+        """Up to ``limit`` (<= chunk) solver steps; stops early once the solver terminates.
+
+        A ``while_loop`` rather than a ``scan`` with a skip ``cond``: the loop body is the solver
+        step alone, without a conditional that copies the whole solver state into two
+        branches, which compiles to fewer kernels (the arithmetic is the same).
+        """
         static = static_state(y, args)[1]
 
-        def body(carry, i):
-            y, dyn, done = carry
+        def cond(carry):
+            i, _, _, done, _, _ = carry
+            return (i < limit) & ~done
+
+        def body(carry):
+            i, y, dyn, _, fs, accepted = carry
             state = eqx.combine(dyn, static)
             f_before, first = state.f_info.f, state.first_step
-            skip = done | (i >= limit)
-
-            def do_step(operand):
-                y, dyn = operand
-                y, state, _ = solver.step(fn, y, args, _OPTIONS, eqx.combine(dyn, static), _TAGS)
-                return y, eqx.partition(state, eqx.is_array)[0]
-
-            y, dyn = jax.lax.cond(skip, lambda o: o, do_step, (y, dyn))
-            state = eqx.combine(dyn, static)
+            y, state, _ = solver.step(fn, y, args, _OPTIONS, state, _TAGS)
             stop, _ = solver.terminate(fn, y, args, _OPTIONS, state, _TAGS)
             f_after = state.f_info.f
             # The first step evaluates y0 and is always accepted; later ones are accepted exactly
             # when the objective of the last accepted point changes (Armijo: it decreases).
-            accepted = ~skip & (first | (f_after != f_before))
-            return (y, dyn, done | (stop & ~skip)), (f_after, accepted, ~skip)
+            fs = fs.at[i].set(f_after)
+            accepted = accepted.at[i].set(first | (f_after != f_before))
+            return i + 1, y, eqx.partition(state, eqx.is_array)[0], stop, fs, accepted
 
-        (y, dyn, done), (fs, accepted, stepped) = jax.lax.scan(
-            body, (y, dyn, done), jnp.arange(chunk)
+        fs0 = jnp.zeros(chunk, f_struct.dtype)
+        n, y, dyn, done, fs, accepted = jax.lax.while_loop(
+            cond, body, (jnp.int32(0), y, dyn, done, fs0, jnp.zeros(chunk, bool))
         )
-        return y, dyn, done, fs, accepted, stepped, eqx.combine(dyn, static).aux
+        stepped = jnp.arange(chunk) < n
+        return y, dyn, done, fs, accepted & stepped, stepped, eqx.combine(dyn, static).aux
 
-    t0 = time.perf_counter()
-    init_c = jax.jit(init).lower(y, args).compile()
+    t0, c0 = time.perf_counter(), time.process_time()
+    init_c = _compile(jax.jit(init).lower(y, args))
     dyn0 = init_c(y, args)
-    chunk_c = jax.jit(run_chunk).lower(y, dyn0, jnp.array(False), jnp.int32(chunk), args).compile()
-    compile_s = time.perf_counter() - t0
+    chunk_c = _compile(
+        jax.jit(run_chunk).lower(y, dyn0, jnp.array(False), jnp.int32(chunk), args)
+    )
+    compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     _CACHE[key] = (init_c, chunk_c, unravel)
-    return _CACHE[key], compile_s
+    return _CACHE[key], compile_s, compile_cpu_s
 
 
 def minimise(
@@ -215,7 +245,7 @@ def minimise(
         raise ValueError(f"max_iters must be >= 1, got {max_iters}")
     solver = make_solver(optimiser, rtol=rtol, atol=atol)
     chunk = int(min(chunk, max_iters))
-    (init_c, chunk_c, unravel), compile_s = _compiled(solver, fn, chunk, y0, args)
+    (init_c, chunk_c, unravel), compile_s, compile_cpu_s = _compiled(solver, fn, chunk, y0, args)
     v0 = ravel_pytree(y0)[0]
     t0 = time.perf_counter()
     state = init_c(v0, args)
@@ -245,5 +275,6 @@ def minimise(
         aux=aux,
         converged=bool(done),
         compile_s=compile_s,
+        compile_cpu_s=compile_cpu_s,
         run_s=run_s,
     )

@@ -225,7 +225,7 @@ class GPDM:
     segments_ : (S,) int
     history_ : (n_iter + 1,) float64
         Negative log posterior after each accepted optimiser step.
-    neg_log_posterior_, n_iter_, n_evals_, converged_, compile_s_, run_s_
+    neg_log_posterior_, n_iter_, n_evals_, converged_, compile_s_, run_s_, compile_cpu_s_
     """
 
     def __init__(
@@ -360,6 +360,7 @@ class GPDM:
         self.history_ = res.history
         self.n_iter_, self.n_evals_, self.converged_ = res.n_iter, res.n_evals, res.converged
         self.compile_s_, self.run_s_ = res.compile_s, res.run_s
+        self.compile_cpu_s_ = res.compile_cpu_s
         self._Y = Y
         return self
 

@@ -13,7 +13,6 @@ traceback.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -294,7 +293,8 @@ def _run_track(args) -> int:
           f"{result.estimates.n_estimated} with an estimate")
     print(f"median per frame: read {t['read_ms']:.1f} ms, carve {t['carve_ms']:.1f} ms, "
           f"describe {t['describe_ms']:.1f} ms, track {t['track_ms']:.2f} ms; end to end "
-          f"{t['end_to_end_fps']:.1f} frames/s; compile {t['compile_s']:.1f} s ({t['threads']})")
+          f"{t['wall_fps']:.1f} frames/s wall ({t['end_to_end_fps']:.1f} with the stages one "
+          f"after another); compile {t['compile_s']:.1f} s ({t['threads']})")
     return EXIT_OK
 
 
@@ -367,27 +367,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _single_threaded_kernels() -> None:
-    """Default the CPU kernels to one thread each, unless the user chose (read once, when JAX
-    starts, so only before it is imported).
+    """volpose's CPU settings (:func:`tracker.runtime.configure_cpu`: one thread per kernel,
+    synchronous dispatch), before any JAX computation; the user's ``XLA_FLAGS`` /
+    ``OPENBLAS_NUM_THREADS`` / ``VOLPOSE_ASYNC_DISPATCH`` win."""
+    from tracker.runtime import configure_cpu
 
-    Measured on the 2-core machine: with XLA's and OpenBLAS's thread pools the GPDM fit took
-    227 s with the pools against 12 s single-threaded under load (per objective evaluation,
-    median 84 against 34 ms, best 30 against 22 ms), and 2 cm carving 5.2 against 3.3 ms under
-    load (benchmarks/gpdm.py, benchmarks/carving.py): the small dense algebra of volpose
-    loses more to synchronisation than it gains from a second thread. Set ``XLA_FLAGS`` /
-    ``OPENBLAS_NUM_THREADS`` to override.
-    """
-    if "jax" in sys.modules:
-        return
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    configure_cpu()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``volpose`` command; returns the exit code."""
-    _single_threaded_kernels()
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(argv)  # --help exits here, before JAX is imported
+    _single_threaded_kernels()
     try:
         return int(args.run(args) or EXIT_OK)
     except (ValueError, OSError) as exc:

@@ -251,6 +251,7 @@ class SubjectResult:
             "nearest_training_pose_rms_deg": float(self.oracle_rms_deg),
             "tracking_fps": float(self.timings.get("track_fps", float("nan"))),
             "end_to_end_fps": float(self.timings.get("end_to_end_fps", float("nan"))),
+            "wall_fps": float(self.timings.get("wall_fps", float("nan"))),
             "timings": self.timings,
             "directory": str(self.directory),
         }
@@ -302,7 +303,7 @@ _COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("MPJPE (mm)", "mpjpe_mm", 1),
     ("heading (deg)", "heading_deg", 1),
     ("tracking fps", "tracking_fps", 0),
-    ("end-to-end fps", "end_to_end_fps", 1),
+    ("end-to-end fps (wall)", "wall_fps", 1),
 )
 
 
@@ -761,7 +762,9 @@ def _write_report(run: _Run, path: Path, *, complete: bool) -> Path:
         "at all (another performer's take holds postures the training performer never made); "
         "a tracker whose poses come from the training data cannot do much better.",
         "- **tracking fps**: the jitted filter step + pose regression per frame (median after "
-        "the first frame); **end-to-end fps**: read + carve + describe + track.",
+        "the first frame); **end-to-end fps (wall)**: frames per wall-clock second of the whole "
+        "loop after the first frame, from the PNG files (read + carve + describe + track, "
+        "carving of the next frame overlapping the tracking of this one).",
         f"- The seed reported {SEED_RMS_DEG[0]} and {SEED_RMS_DEG[1]} degrees on its two "
         "dances: real multi-camera captures of other performers with a mocap suit as ground "
         "truth. The data differ (simulated studio, CMU takes, other subjects), so compare "

@@ -303,7 +303,26 @@ def _weighted_moments(w, particles):
     return mean, jax.tree.map(lambda v: jnp.sqrt(jnp.maximum(v, 0.0)), var)
 
 
-def _step(pf: ParticleFilter, state: FilterState, observation, valid, key):
+#: vmap axis name of the batch programs (``run_batch``): see ``batch_axis`` in :func:`_step`.
+BATCH_AXIS = "sequences"
+
+
+def _any(flag, batch_axis: str | None):
+    """``flag`` itself, or under ``vmap`` over ``batch_axis`` whether it holds for any sequence
+    (an unbatched value, so that a ``lax.cond`` on it stays a branch instead of a select)."""
+    if batch_axis is None:
+        return flag
+    return jax.lax.psum(flag.astype(jnp.int32), batch_axis) > 0
+
+
+def _step(pf: ParticleFilter, state: FilterState, observation, valid, key,
+          batch_axis: str | None = None):
+    """One filter step. ``batch_axis``: the ``vmap`` axis name when many sequences run at
+    once. Under ``vmap`` a ``lax.cond`` with a batched predicate runs both branches for every
+    sequence on every frame, the re-initialisation search included; with the axis named, the
+    branch runs only on frames where some sequence needs it (its result is then kept only
+    where that sequence does), so the batch costs about what the sequences cost one by one.
+    """
     model, cfg, params = pf.model, pf.config, pf.params
     reinit = getattr(model, "reinit", None)
     lw_prior = state.log_weights
@@ -331,8 +350,11 @@ def _step(pf: ParticleFilter, state: FilterState, observation, valid, key):
         return jnp.zeros((n,), dtype), aux
 
     # lax.cond runs only the taken branch in a live step (an invalid frame costs no likelihood);
-    # under vmap it becomes a select and both run, which is still correct.
-    log_lik, aux = jax.lax.cond(valid, weigh, skip, particles, state.aux)
+    # in a batch the likelihood runs when any sequence has a frame, and counts where valid.
+    log_lik, aux = jax.lax.cond(_any(valid, batch_axis), weigh, skip, particles, state.aux)
+    if batch_axis is not None:
+        log_lik = jnp.where(valid, log_lik, jnp.zeros((n,), dtype))
+        aux = jax.tree.map(lambda a, b: jnp.where(valid, a, b), aux, state.aux)
     max_ll = jnp.max(log_lik)
 
     if reinit is not None:
@@ -349,7 +371,8 @@ def _step(pf: ParticleFilter, state: FilterState, observation, valid, key):
             fresh_ll, fresh_aux = weigh(fresh, fresh_aux)
             # A frame that defeats reinit too (no finite likelihood: e.g. a corrupt observation)
             # keeps the old belief rather than adopting particles that may be NaN.
-            ok = jnp.isfinite(jnp.max(fresh_ll)) & (lost | (jnp.max(fresh_ll) > max_ll))
+            ok = (collapse & jnp.isfinite(jnp.max(fresh_ll))
+                  & (lost | (jnp.max(fresh_ll) > max_ll)))
             pick = lambda a, b: jax.tree.map(lambda u, v: jnp.where(ok, u, v), a, b)  # noqa: E731
             return (pick(fresh, particles), pick(fresh_ll, log_lik), pick(fresh_aux, aux),
                     pick(jnp.full((n,), -math.log(n), dtype), lw_prior), ok)
@@ -357,8 +380,8 @@ def _step(pf: ParticleFilter, state: FilterState, observation, valid, key):
         def keep(_):
             return particles, log_lik, aux, lw_prior, jnp.zeros((), bool)
 
-        particles, log_lik, aux, lw_prior, reinitialised = jax.lax.cond(collapse, restart, keep,
-                                                                        None)
+        particles, log_lik, aux, lw_prior, reinitialised = jax.lax.cond(
+            _any(collapse, batch_axis), restart, keep, None)
         max_ll = jnp.max(log_lik)
     else:
         reinitialised = jnp.zeros((), bool)
@@ -400,10 +423,10 @@ def _step(pf: ParticleFilter, state: FilterState, observation, valid, key):
     return new_state, estimate
 
 
-def _run(pf, state, observations, valid, key):
+def _run(pf, state, observations, valid, key, batch_axis: str | None = None):
     def body(s, xs):
         obs, v = xs
-        return _step(pf, s, obs, v, key)
+        return _step(pf, s, obs, v, key, batch_axis)
 
     return jax.lax.scan(body, state, (observations, valid))
 
@@ -422,10 +445,11 @@ _run_jit = jax.jit(_run)
 @partial(jax.jit, static_argnames=("batched_params",))
 def _run_batch_jit(pf, states, observations, valid, keys, batched_params):
     def run_one(params, state, obs, v, key):
-        return _run(ParticleFilter(pf.model, params, pf.config), state, obs, v, key)
+        return _run(ParticleFilter(pf.model, params, pf.config), state, obs, v, key, BATCH_AXIS)
 
     in_axes = (0 if batched_params else None, 0, 0, 0, 0)
-    return jax.vmap(run_one, in_axes=in_axes)(pf.params, states, observations, valid, keys)
+    return jax.vmap(run_one, in_axes=in_axes, axis_name=BATCH_AXIS)(
+        pf.params, states, observations, valid, keys)
 
 
 # --- the public object ------------------------------------------------------------------------

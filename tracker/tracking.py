@@ -42,6 +42,7 @@ from tracker._kernels import MeanGP, gp_mean, mean_gp, variance_gp
 from tracker.filter import FilterParams, FilterState, ParticleFilter
 from tracker.output import PoseEstimates
 from tracker.volume_model import (
+    BACK_MAPPINGS,
     HEADING_SEARCHES,
     HEADING_TERMS,
     PAD_KEY,
@@ -118,7 +119,23 @@ class TrackingParams:
         around its opposite, with a two-state HMM on which side is right
         (:mod:`tracker.volume_model`; default True). False: the seed's single window.
     switch_prob : float
-        The HMM's probability per frame that the side changes (default 0.02).
+        The HMM's probability per frame that the side changes (default 0.005; 0.02 before the
+        neighbours back-mapping: on the bench's captures 0.005 gave 13.68 -> 13.32 degrees at
+        high noise and changed the clean captures by -0.16 to +0.09).
+    back_mapping : {"neighbours", "gp"}
+        How each turned descriptor becomes a latent point ``x^psi``
+        (:mod:`tracker.volume_model`): ``"neighbours"`` (default), the soft nearest
+        neighbours among the training descriptors (augmentation bodies included) and their
+        latent points; ``"gp"``, the seed's back-mapping GP. The neighbours need a dense
+        training set (the bench's 350 frames at 30 fps plus augmentation bodies); on a
+        60-frame toy whose frames lie 12 degrees of phase apart the heading lagged the turn
+        with them and not with the GP (tests/tracker/test_volume_model.py): train on more
+        frames, or use ``"gp"``, when the training take is short.
+    neighbour_temperature, neighbour_floor : float
+        ``"neighbours"`` only: the weights' width is ``neighbour_temperature`` times the
+        nearest squared distance (default 0.1), but at least ``neighbour_floor`` times the
+        squared distance of one training step (default 0.5; see
+        :mod:`tracker.volume_model`).
     pose_estimate : {"particles", "mean"}
         ``"particles"`` (default): the weighted mean over the particles of each particle's
         regressed pose latent (the posterior mean of the pose); ``"mean"``: the pose regressed
@@ -139,7 +156,9 @@ class TrackingParams:
     # dynamics_noise {0.25..2.5}; RMS 10.5-10.8 deg near these values, 12-20 deg with little
     # dynamics noise (the particles cannot follow a new performer's timing).
     nu_scale: float = 4.0
-    w_scale: float = 2.0
+    # w_scale 1.0 (was 2.0) with the neighbours back-mapping: see the notes in
+    # tracker/volume_model.py (volpose bench captures, chosen on them: no held-out set).
+    w_scale: float = 1.0
     dynamics_noise: float = 1.5
     reinit_noise: float = 0.5
     reinit_log_likelihood: float = -30.0
@@ -147,7 +166,10 @@ class TrackingParams:
     resample_threshold: float = 0.5
     heading_term: str = "nearest"
     front_back: bool = True
-    switch_prob: float = 0.02
+    switch_prob: float = 0.005
+    back_mapping: str = "neighbours"
+    neighbour_temperature: float = 0.1
+    neighbour_floor: float = 0.5
     pose_estimate: str = "particles"
 
     def __post_init__(self) -> None:
@@ -165,6 +187,9 @@ class TrackingParams:
             (0 <= self.resample_threshold <= 1, "resample_threshold must be in [0, 1]"),
             (self.reinit_after_gap >= 0, "reinit_after_gap must be >= 0"),
             (0 < self.switch_prob < 0.5, "switch_prob must be in (0, 0.5)"),
+            (self.back_mapping in BACK_MAPPINGS, f"back_mapping must be one of {BACK_MAPPINGS}"),
+            (self.neighbour_temperature > 0, "neighbour_temperature must be positive"),
+            (self.neighbour_floor >= 0, "neighbour_floor must be >= 0"),
             (self.pose_estimate in POSE_ESTIMATES,
              f"pose_estimate must be one of {POSE_ESTIMATES}"),
         ]
@@ -260,19 +285,35 @@ def make_params(model: Model, params: TrackingParams) -> dict:
         probe = X + rng.normal(size=X.shape) * (s / math.sqrt(X.shape[1]))
         e0 = float(np.median(np.asarray(predict(model.gpdm.observation, probe)[1])))
     e0 = e0 if e0 > 0 else 1.0
+    # One training step in descriptor space (within sequences): the neighbours' floor.
+    real_V = train_V[:len(X)]
+    v_steps = np.sum(np.diff(real_V, axis=0)[keep] ** 2, axis=1) if keep.any() else np.ones(1)
+    v_step2 = float(np.median(v_steps)) if v_steps.size else 1.0
     f64 = partial(jnp.asarray, dtype=jnp.float64)
+    train_V32 = jnp.asarray(train_V, jnp.float32)
     return {
         "obs_var": variance_gp(model.gpdm.observation),  # float64: the seed's variance term
         # Per-frame means in float32 (tracker._kernels.MeanGP).
         "dyn32": mean_gp(model.gpdm.dynamics),
         "backmap32": mean_gp(model.backmap),
-        "train_V32": jnp.asarray(train_V, jnp.float32),
+        "train_V32": train_V32,
+        "train_V32_sq": jnp.sum(train_V32 * train_V32, axis=1),
+        "train_X32": jnp.asarray(backmap_targets(model.backmap), jnp.float32),
+        "neighbour_floor": jnp.float32(params.neighbour_floor * v_step2),
         "nu": f64(2.0 * params.nu_scale * s2),
         "w": f64(params.w_scale * e0),
         "dyn_sigma": f64(params.dynamics_noise * s / math.sqrt(X.shape[1])),
         "reinit_sigma": f64(params.reinit_noise * s / math.sqrt(X.shape[1])),
         "psi_sigma": f64(params.heading_noise),
     }
+
+
+def backmap_targets(posterior) -> np.ndarray:
+    """The latent points ``(n, d)`` the back-mapping GP was trained on (one per training
+    descriptor, augmentation bodies included), recovered from the posterior as
+    ``Y = (L L^T) alpha + y_mean`` (float64; the posterior does not keep ``Y`` itself)."""
+    L = np.asarray(posterior.L, np.float64)
+    return L @ (L.T @ np.asarray(posterior.alpha, np.float64)) + np.asarray(posterior.y_mean)
 
 
 def observation_from_descriptor(descriptor, capacity: int | None = None
@@ -378,6 +419,8 @@ class VolumeTracker:
             n_particles=self.params.n_particles, n_search=self.params.n_search,
             heading_term=self.params.heading_term, heading_search=self.params.heading_search,
             front_back=self.params.front_back, switch_prob=self.params.switch_prob,
+            back_mapping=self.params.back_mapping,
+            neighbour_temperature=self.params.neighbour_temperature,
         )
         config = FilterParams(resample_threshold=self.params.resample_threshold,
                               reinit_log_likelihood=self.params.reinit_log_likelihood,
@@ -461,8 +504,8 @@ def _pose_jit(args, x):
 
 # The filter and the pose arguments are pytrees (arrays traced, the model static), so one
 # compiled program serves every tracker whose arrays have the same shapes.
-def _step_body(pf, pose_args, state, observation, valid, key):
-    state, est = pf_mod._step(pf, state, observation, valid, key)
+def _step_body(pf, pose_args, state, observation, valid, key, batch_axis=None):
+    state, est = pf_mod._step(pf, state, observation, valid, key, batch_axis)
     q = pose_args.gp.X.shape[1]  # static: the pose GP's input dimension
     if pose_args.average:
         # The pose of every particle, averaged with the particles' weights (resampled or not):
@@ -476,11 +519,11 @@ def _step_body(pf, pose_args, state, observation, valid, key):
 _tracker_step = jax.jit(_step_body)
 
 
-def _scan(pf, pose_args, state, observations, valid, key):
+def _scan(pf, pose_args, state, observations, valid, key, batch_axis=None):
     # The filter folds its frame counter into the key, so every frame gets the same key.
     def body(s, xs):
         obs, v = xs
-        return _step_body(pf, pose_args, s, obs, v, key)
+        return _step_body(pf, pose_args, s, obs, v, key, batch_axis)
 
     return jax.lax.scan(body, state, (observations, valid))
 
@@ -491,9 +534,9 @@ _tracker_run = jax.jit(_scan)
 @jax.jit
 def _tracker_run_batch(pf, pose_args, states, observations, valid, keys):
     def one(s, o, v, k):
-        return _scan(pf, pose_args, s, o, v, k)
+        return _scan(pf, pose_args, s, o, v, k, pf_mod.BATCH_AXIS)
 
-    return jax.vmap(one)(states, observations, valid, keys)
+    return jax.vmap(one, axis_name=pf_mod.BATCH_AXIS)(states, observations, valid, keys)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -530,19 +573,35 @@ def root_positions(model: Model, centroids: np.ndarray, heading: np.ndarray) -> 
 
 
 def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
-                  progress: bool = True) -> TrackResult:
+                  progress: bool = True, pipeline: bool = True) -> TrackResult:
     """Track every frame of a capture, live-style (one frame at a time, no look-ahead).
 
     Parameters
     ----------
     tracker : VolumeTracker
     capture : path or carve.capture.Capture
+        Or any object with ``cameras``, ``n_frames`` and ``iter_frames()`` yielding
+        ``(i, (n_views, H, W) bool)`` in order (e.g. masks already in memory).
     seed : int
         Seeds the particle filter.
     box : (6,) float, optional
         Carving box (default: from the cameras).
     progress : bool
         A progress bar with frames per second.
+    pipeline : bool
+        Carve frame ``t + 1`` on a second thread while frame ``t`` is described and tracked
+        (default True; the carving kernel releases the GIL, so the two stages share the
+        cores). At most :data:`PIPELINE_DEPTH` carved frames wait for the tracker: still no
+        look-ahead in the estimates, which are the same as with ``pipeline=False``.
+
+    Returns
+    -------
+    TrackResult
+        ``timings`` holds, besides the per-stage medians (``<stage>_ms``, ``<stage>_fps``),
+        ``end_to_end_fps`` (1 / median of the summed stage times) and ``compile_s``: the
+        wall-clock rate of the loop after the first frame ``wall_fps`` (over ``wall_s``
+        seconds), the process CPU time per frame ``cpu_ms_per_frame`` (all threads) and
+        ``pipeline``.
     """
     from tqdm import tqdm
 
@@ -560,35 +619,39 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
     times: dict[str, list[float]] = {"read": [], "carve": [], "describe": [], "track": []}
     out: list[FrameEstimate] = []
     centroids = np.full((cap.n_frames, 3), np.nan)
-    compile_s = 0.0
-    frames = cap.iter_frames()
+    carved = _carved_frames(cap, lambda sil: carve(sil, tables, max_missing=max_missing),
+                            threaded=pipeline)
     bar = tqdm(total=cap.n_frames, desc="track", unit="frame", disable=not progress)
-    for i in range(cap.n_frames):
-        t0 = time.perf_counter()
-        _, sil = next(frames)
-        t1 = time.perf_counter()
-        grid = carve(sil, tables, max_missing=max_missing)
-        t2 = time.perf_counter()
-        desc = describe(grid, dparams)
-        obs, valid = observation_from_descriptor(desc, dparams.capacity)
-        t3 = time.perf_counter()
-        if state is None:
-            state = tracker.init(obs, key) if valid else tracker.init_blank()
-        state, est = tracker.step(state, obs, valid, key)
-        est = jax.device_get(est)
-        t4 = time.perf_counter()
-        if valid:
-            centroids[i] = desc.centroid
-        out.append(est)
-        for name, a, b in (("read", t0, t1), ("carve", t1, t2), ("describe", t2, t3),
-                           ("track", t3, t4)):
-            times[name].append(b - a)
-        if i == 0:
-            compile_s = t4 - t1
-        bar.update(1)
-        if i % 10 == 0 and i > 0:
-            bar.set_postfix(fps=f"{1.0 / np.median(np.sum([times[k][1:] for k in times], 0)):.0f}")
-    bar.close()
+    wall = [time.perf_counter()]  # after frame 0 (compile) and after the last frame
+    cpu = [time.process_time()]  # the same, in CPU seconds of the whole process
+    try:
+        for i in range(cap.n_frames):
+            grid, t_read, t_carve = next(carved)
+            t2 = time.perf_counter()
+            desc = describe(grid, dparams)
+            obs, valid = observation_from_descriptor(desc, dparams.capacity)
+            t3 = time.perf_counter()
+            if state is None:
+                state = tracker.init(obs, key) if valid else tracker.init_blank()
+            state, est = tracker.step(state, obs, valid, key)
+            est = jax.device_get(est)
+            t4 = time.perf_counter()
+            if valid:
+                centroids[i] = desc.centroid
+            out.append(est)
+            for name, dt in (("read", t_read), ("carve", t_carve), ("describe", t3 - t2),
+                             ("track", t4 - t3)):
+                times[name].append(dt)
+            if i == 0:
+                wall[0], cpu[0] = t4, time.process_time()
+            bar.update(1)
+            if i % 10 == 0 and i > 0:
+                bar.set_postfix(fps=f"{i / (t4 - wall[0]):.0f}")
+        wall.append(time.perf_counter())
+        cpu.append(time.process_time())
+    finally:
+        carved.close()  # stops the carving thread (and the decoding) on an error
+        bar.close()
     stacked = jax.tree.map(lambda *a: np.stack(a), *out)
     # Frames without a hull take the last known centroid (the person stood there).
     for i in range(cap.n_frames):
@@ -604,7 +667,21 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
         confidence=np.asarray(stacked.confidence, np.float64),
         latent=np.asarray(stacked.latent, np.float64),
     )
-    return TrackResult(estimates=estimates, timings=_timings(times, compile_s),
+    # The first frame's carve, describe and step calls compile.
+    compile_s = sum(times[k][0] for k in ("carve", "describe", "track")) if out else 0.0
+    timings = _timings(times, compile_s)
+    timings["pipeline"] = bool(pipeline)
+    # Frames per second of the loop itself, first frame (compile) apart: what a live studio
+    # gets, with the stages overlapping when pipelined.
+    n_warm = cap.n_frames - 1
+    timings["wall_s"] = float(wall[-1] - wall[0]) if n_warm > 0 else 0.0
+    timings["wall_fps"] = float(n_warm / timings["wall_s"]) if n_warm > 0 and \
+        timings["wall_s"] > 0 else 0.0
+    # Every thread of the process (decoding, carving, tracking): the machine is shared, and
+    # this says what a frame costs whatever else runs.
+    timings["cpu_ms_per_frame"] = float(1e3 * (cpu[-1] - cpu[0]) / n_warm) if n_warm > 0 \
+        else 0.0
+    return TrackResult(estimates=estimates, timings=timings,
                        reinitialised=np.asarray(stacked.reinitialised, bool))
 
 
@@ -616,6 +693,8 @@ def _timings(times: dict[str, list[float]], compile_s: float) -> dict[str, Any]:
         out[f"{name}_ms"] = float(np.median(a) * 1e3)
         out[f"{name}_fps"] = float(1.0 / np.median(a)) if np.median(a) > 0 else float("inf")
         total = a if total is None else total + a
+    # 1 / median of the summed stage times: the rate of the stages run one after another (with
+    # the pipeline the loop runs faster than this; see ``wall_fps``).
     out["end_to_end_fps"] = float(1.0 / np.median(total)) if total is not None else 0.0
     out["frames"] = len(times["track"])
     return out
@@ -624,5 +703,76 @@ def _timings(times: dict[str, list[float]], compile_s: float) -> dict[str, Any]:
 def _threads() -> str:
     import os
 
+    dispatch = ("asynchronous" if jax.config.values["jax_cpu_enable_async_dispatch"]
+                else "synchronous")
     return (f"{os.cpu_count()} cores; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; "
-            f"backend {jax.default_backend()}")
+            f"{dispatch} dispatch; backend {jax.default_backend()}")
+
+
+#: Carved frames that may wait for the tracker when :func:`track_capture` pipelines.
+PIPELINE_DEPTH = 1
+
+
+def _carved_frames(cap, carve_one, *, threaded: bool):
+    """Generator of ``(grid, read seconds, carve seconds)`` for each frame of ``cap`` in order.
+
+    ``threaded``: a worker thread reads and carves ahead, at most :data:`PIPELINE_DEPTH` frames
+    beyond the one the caller is working on; its errors are raised here, in order. Closing the
+    generator stops the worker.
+    """
+    import queue
+    import threading
+
+    def frames():
+        it = cap.iter_frames()
+        try:
+            while True:
+                t0 = time.perf_counter()
+                try:
+                    _, sil = next(it)
+                except StopIteration:
+                    return
+                t1 = time.perf_counter()
+                grid = carve_one(sil)
+                yield grid, t1 - t0, time.perf_counter() - t1
+        finally:
+            it.close()
+
+    if not threaded:
+        yield from frames()
+        return
+    done = object()
+    q: queue.Queue = queue.Queue(maxsize=PIPELINE_DEPTH)
+    stop = threading.Event()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work() -> None:
+        try:
+            for item in frames():
+                if not put(item):
+                    return
+            put(done)
+        except BaseException as exc:  # handed to the caller, raised there
+            put(exc)
+
+    worker = threading.Thread(target=work, name="volpose-carve", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        worker.join()

@@ -456,3 +456,15 @@ def test_ground_truth_absent_and_bad(tmp_path, written, motion):
     with pytest.raises(ValueError, match="has 2 frames but the capture has 4") as info:
         open_capture(full).ground_truth()
     _assert_names(info, full / "poses.bvh")
+
+
+def test_frames_are_aligned_for_the_carving_kernel(written):
+    """Decoded frames start on a 64-byte boundary: carving takes them without a copy."""
+    from carve.hull import ALIGNMENT
+
+    path, masks = written
+    capture = open_capture(path)
+    frames = [capture.read_frame(0)] + [f for _, f in capture.iter_frames()]
+    for frame in frames:
+        assert frame.ctypes.data % ALIGNMENT == 0 and frame.flags.c_contiguous
+    np.testing.assert_array_equal(frames[0], frames[1])

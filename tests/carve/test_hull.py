@@ -226,3 +226,48 @@ def test_a_voxel_inside_every_silhouette_survives(rig, seed, index):
             n_seen += 1
     grid = carve(sils, tables)
     assert grid.occupancy[index] == (n_seen >= tables.params.min_views)
+
+
+def test_grows_only_the_overflowing_level_and_stays_exact(rig, global_random_seed):
+    """A fine level that holds the hull keeps its capacity when only a coarser one overflows
+    (the fine level is the kernel's main cost), and the result stays exact."""
+    cams, _ = rig
+    # block 2: 1000 cells of 2^3 voxels (padded grid) under 125 top cells. Level 1 holds 500
+    # (these scenes keep 162-418 alive, seeds 0-99), level 2 only 32 (_MIN_CAP) while the
+    # salt noise keeps 105-125 alive: level 2 overflows, level 1 does not.
+    tables = build_tables(cams, box=BOX, voxel=VOXEL,
+                          params=CarvingParams(block=2, top_cells=200, capacity=(0.5, 1e-4)))
+    assert tables.n_levels == 2 and tables.caps == (500, 32)
+    fine = tables.caps[0]
+    sils = _scene(np.random.default_rng(global_random_seed), cams)
+    grid = carve(sils, tables)
+    assert tables.growth >= 1 and tables.caps[0] == fine and tables.caps[1] > 32
+    np.testing.assert_array_equal(grid.occupancy, carve_reference(sils, cams, BOX, VOXEL))
+
+
+@pytest.mark.parametrize("offset", [0, 1, 16])
+def test_unaligned_and_aligned_silhouettes_carve_the_same(rig, global_random_seed, offset):
+    """Aligned masks go to the kernel without a copy, others through one: same hull, and the
+    caller's array is left as it was."""
+    cams, tables = rig
+    sils = _scene(np.random.default_rng(global_random_seed), cams)
+    raw = np.zeros(sils.size + 64, dtype=bool)
+    start = (-raw.ctypes.data % 64) + offset
+    placed = raw[start:start + sils.size].reshape(sils.shape)
+    placed[...] = sils
+    assert (placed.ctypes.data % 64 == 0) == (offset == 0)
+    grid = carve(placed, tables)
+    np.testing.assert_array_equal(grid.occupancy, carve_reference(sils, cams, BOX, VOXEL))
+    np.testing.assert_array_equal(placed, sils)
+    placed[...] = False  # the grid is the caller's to keep: it does not follow the masks
+    np.testing.assert_array_equal(grid.occupancy, carve_reference(sils, cams, BOX, VOXEL))
+
+
+@pytest.mark.parametrize("shape", [(3,), (2, 5, 7), (8, 768, 1024), (1, 1, 1)])
+def test_aligned_empty(shape):
+    from carve.hull import ALIGNMENT, aligned_empty
+
+    for dtype in (bool, np.int32):
+        a = aligned_empty(shape, dtype)
+        assert a.shape == shape and a.dtype == dtype and a.flags.c_contiguous
+        assert a.ctypes.data % ALIGNMENT == 0 and a.flags.writeable

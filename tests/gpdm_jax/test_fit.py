@@ -218,3 +218,23 @@ def test_reported_objective_is_that_of_the_accepted_point(fitted):
     training = model.metadata["training"]
     hist = np.array(training["objective_history"])
     np.testing.assert_allclose(training["stages"]["gpdm"]["objective"], hist[-1], rtol=1e-12)
+
+
+def _quadratic(y, args):
+    f = jnp.sum((y - args) ** 2)
+    return f, None
+
+
+def test_unknown_compiler_option_falls_back(monkeypatch):
+    """A jaxlib without the solver's XLA option still compiles (with its defaults)."""
+    from gpdm_jax import _optim
+
+    bad = {"xla_volpose_no_such_option": True}
+    with pytest.raises(jax.errors.JaxRuntimeError, match="compile option"):
+        jax.jit(lambda x: x + 1.0).lower(jnp.zeros(2)).compile(compiler_options=bad)
+    monkeypatch.setattr(_optim, "CPU_COMPILER_OPTIONS", bad)
+    monkeypatch.setattr(_optim, "_CACHE", {})
+    target = jnp.arange(4.0)
+    res = _optim.minimise(_quadratic, jnp.zeros(4), target, max_iters=60, progress=False)
+    np.testing.assert_allclose(np.asarray(res.y), np.asarray(target), atol=1e-6)
+    assert res.history[-1] < res.history[0]

@@ -127,12 +127,13 @@ def test_logdet_quad_derivative_matches_cholesky_autodiff(global_random_seed):
                 logdet, q = fn(K, B)
                 return 0.7 * logdet + jnp.dot(c, q)
 
-            return jax.grad(scalar, argnums=(0, 1))(K, B), jax.jvp(fn, (K, B), (dK, dB))[1]
+            # primal and tangent of the JVP: the rule computes its own value (from K^-1)
+            return jax.grad(scalar, argnums=(0, 1))(K, B), jax.jvp(fn, (K, B), (dK, dB))
 
         return run
 
     rng = np.random.default_rng(global_random_seed)
-    n, p = 100, 5  # above the recursion base (96), so the blocked inverse is exercised
+    n, p = 200, 5  # above the recursion base (192), so the blocked inverse is exercised
     A = rng.standard_normal((n, n + 3))
     S = rng.standard_normal((n, n))
     inputs = (

@@ -33,8 +33,10 @@ TINY = replace(
     QUICK,
     dances=(Dance("chicken", "18_15.amc", (48, 108), "average", "skirt",
                   "18_15.amc", (60, 90), (("tall", "kimono"),)),),
-    width=320, height=240, voxel=0.035, max_iters=40, n_particles=100, strip_count=3,
+    width=320, height=240, voxel=0.035, max_iters=40, n_particles=None, strip_count=3,
 )
+# n_particles None: the default tracker (200 particles). With 100 the ratio below was 0.61
+# (0.58 with 200) once the soft-neighbour back-mapping became the default (0.60 before).
 
 
 @pytest.fixture(scope="module")

@@ -40,9 +40,13 @@ DPARAMS = DescriptorParams(5, 16, 2, capacity=8192)
 #: Settings small enough for the test budget; the window search around the previous heading
 #: (the references below work out that computation). The weight widths are pinned to values
 #: that suit this toy's latent space (the defaults were tuned on simulated dances, whose
-#: latent steps and descriptor distances differ).
+#: latent steps and descriptor distances differ), and the back-mapping is the GP: the toy's 60
+#: training frames (12 degrees of phase apart) are too sparse for the default soft
+#: neighbours, with which the heading lagged the turn (median error 4-71 degrees over seeds
+#: and neighbour_floor 0.5-4, against 7-10 with the GP; measured). Their formula is checked in
+#: test_log_likelihood_is_eq4, and the demo's tests track with them.
 PARAMS = TrackingParams(n_particles=64, n_psi=16, n_search=16, heading_search="window",
-                        nu_scale=1.0, w_scale=1.0, dynamics_noise=0.5)
+                        nu_scale=1.0, w_scale=1.0, dynamics_noise=0.5, back_mapping="gp")
 
 _U = np.random.default_rng(0)
 _U_TORSO, _U_ARMS, _U_LEGS, _U_BELLY = (_U.random((1600, 2)), _U.random((2, 500)),
@@ -135,6 +139,28 @@ def test_make_params_finite_positive():
     assert float(p["reinit_sigma"]) == pytest.approx(PARAMS.reinit_noise * math.sqrt(s2 / q))
 
 
+def test_backmap_targets_are_the_training_latents():
+    """The soft-neighbour back-mapping's latent points: the back-mapping GP's own targets, the
+    latent point of each training frame (rows beyond the frames, as augmentation adds them,
+    carry the point of the frame they copy)."""
+    from gpdm_jax.gp import make_posterior
+    from tracker.tracking import backmap_targets
+
+    model = toy_model()
+    X = np.asarray(model.gpdm.latent)
+    np.testing.assert_allclose(backmap_targets(model.backmap), X, atol=1e-8)
+    V = np.asarray(model.backmap.X)
+    index = np.arange(0, len(X), 3)
+    extra = 1.2 * V[index] + 0.01
+    post = make_posterior(model.backmap.kernel, model.backmap.params,
+                          np.concatenate([V, extra]), np.concatenate([X, X[index]]),
+                          y_mean=X.mean(axis=0))
+    got = backmap_targets(post)
+    np.testing.assert_allclose(got, np.concatenate([X, X[index]]), atol=1e-6)
+    p = make_params(model, PARAMS)
+    np.testing.assert_allclose(np.asarray(p["train_X32"]), X, atol=1e-5)
+
+
 def test_observation_of_descriptor_and_padding():
     d = toy_descriptor(0.3, 0.7)
     obs, valid = observation_from_descriptor(d)
@@ -170,14 +196,17 @@ def test_rotated_is_the_descriptor_turned_back():
     np.testing.assert_allclose(got, rotate(d, -any_psi), atol=2.5 / d.n_surface)
 
 
-@pytest.mark.parametrize("term", ["nearest", "variance"])
-def test_log_likelihood_is_eq4(term):
+@pytest.mark.parametrize(("term", "back_mapping"), [("nearest", "neighbours"), ("nearest", "gp"),
+                                                    ("variance", "gp")])
+def test_log_likelihood_is_eq4(term, back_mapping):
     """The weights worked out candidate by candidate with the model's GPs, descriptor.rotate and
     the training descriptors (``e``: the seed's observation variance, or the squared distance to
-    the nearest training descriptor)."""
+    the nearest training descriptor; ``x^psi``: the back-mapping GP's mean, or the soft nearest
+    neighbours' weighted mean of the training latent points)."""
     from dataclasses import replace
 
-    tracker = VolumeTracker(toy_model(), replace(PARAMS, heading_term=term, front_back=False))
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, heading_term=term, front_back=False,
+                                                 back_mapping=back_mapping))
     vm, params = tracker.filter.model, tracker.filter.params
     model = toy_model()
     d = toy_descriptor(2.0, 0.3)
@@ -195,11 +224,18 @@ def test_log_likelihood_is_eq4(term):
     ref = np.full((16, len(psis)), np.nan)
     for j, psi in enumerate(psis):
         V = rotate(d, [-float(psi)])[0].astype(np.float64)
-        x_psi = model.descriptor_to_latent(V[None])[0][0]
+        d2 = np.sum((train_V - V) ** 2, axis=1)
+        if back_mapping == "gp":
+            x_psi = model.descriptor_to_latent(V[None])[0][0]
+        else:  # the toy has no augmentation: row j of the back-mapping is training frame j
+            step2 = np.median(np.sum(np.diff(train_V, axis=0) ** 2, axis=1))
+            a = -(d2 - d2.min()) / max(PARAMS.neighbour_temperature * d2.min(),
+                                       PARAMS.neighbour_floor * step2)
+            x_psi = np.exp(a - a.max()) @ X / np.sum(np.exp(a - a.max()))
         if term == "variance":
             e = float(predict(model.gpdm.observation, x_psi[None])[1][0])
         else:
-            e = float(np.min(np.sum((train_V - V) ** 2, axis=1)))
+            e = float(d2.min())
         ref[:, j] = -np.sum((particles - x_psi) ** 2, axis=1) / nu - e / w
     np.testing.assert_allclose(np.asarray(ll), ref.max(axis=1), rtol=1e-4, atol=1e-4)
     best = np.argmax(np.log(np.sum(np.exp(ref - ref.max()), axis=0)))

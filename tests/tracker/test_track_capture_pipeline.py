@@ -1,0 +1,112 @@
+"""track_capture's pipeline: carving frame t + 1 on a second thread changes no estimate.
+
+A small rig (4 cameras, 160 x 120) films the analytic body of tests/reference/carve_ref with a
+blank frame in the middle; the toy model of tests/tracker/test_volume_model tracks it. The
+pipelined loop must give the same estimates as the sequential one, bit for bit, keep the
+timing keys, never read more than its depth ahead of the tracker, and hand a carving error to
+the caller with the thread stopped.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tests.reference.carve_ref import body_blobs, camera_ring, ellipsoid_silhouettes
+from tests.tracker.test_volume_model import PARAMS, toy_model
+from tracker.tracking import PIPELINE_DEPTH, VolumeTracker, track_capture
+
+N_FRAMES = 7
+BLANK = 3
+BOX = (-0.6, -0.6, 0.0, 0.6, 0.6, 1.9)
+OLD_KEYS = {"compile_s", "threads", "frames", "end_to_end_fps"} | {
+    f"{s}_{u}" for s in ("read", "carve", "describe", "track") for u in ("ms", "fps")}
+ESTIMATE_FIELDS = ("angles", "heading", "root_position", "has_estimate", "confidence", "latent")
+
+
+class MemoryCapture:
+    """Frames held in memory (the live source); counts the frames handed out so far."""
+
+    def __init__(self, cameras, frames, fail_at: int | None = None) -> None:
+        self.cameras, self.frames, self.fail_at = tuple(cameras), frames, fail_at
+        self.n_frames = len(frames)
+        self.pulled = 0
+
+    def iter_frames(self):
+        for i, frame in enumerate(self.frames):
+            if i == self.fail_at:
+                raise ValueError(f"frame {i}: corrupt silhouette")
+            self.pulled += 1
+            yield i, frame
+
+
+class CountingTracker:
+    """A VolumeTracker that records how far ahead the frames were read at each step."""
+
+    def __init__(self, tracker: VolumeTracker, capture: MemoryCapture) -> None:
+        self._tracker, self._capture = tracker, capture
+        self.model = tracker.model
+        self.ahead: list[int] = []
+
+    def __getattr__(self, name):
+        return getattr(self._tracker, name)
+
+    def step(self, state, observation, valid, key):
+        self.ahead.append(self._capture.pulled - len(self.ahead) - 1)
+        return self._tracker.step(state, observation, valid, key)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cams = camera_ring(4, width=160, height=120, focal=150.0)
+    phases = np.linspace(0.0, 1.5, N_FRAMES)
+    frames = [ellipsoid_silhouettes(cams, body_blobs(p, heading=0.3 * p)) for p in phases]
+    frames[BLANK] = np.zeros_like(frames[0])  # nobody in view: a frame without an estimate
+    model = toy_model()
+    meta = {**model.metadata, "descriptor": {**model.metadata["descriptor"], "voxel": 0.05}}
+    return cams, frames, VolumeTracker(replace(model, metadata=meta), PARAMS)
+
+
+def test_pipelined_equals_sequential(scene):
+    cams, frames, tracker = scene
+    runs = {p: track_capture(tracker, MemoryCapture(cams, frames), seed=3, box=BOX,
+                             progress=False, pipeline=p) for p in (False, True)}
+    seq, pipe = runs[False], runs[True]
+    for name in ESTIMATE_FIELDS:
+        np.testing.assert_array_equal(getattr(pipe.estimates, name),
+                                      getattr(seq.estimates, name), err_msg=name)
+    np.testing.assert_array_equal(pipe.reinitialised, seq.reinitialised)
+    assert not seq.estimates.has_estimate[BLANK] and seq.estimates.has_estimate.sum() > 1
+    for r, p in ((seq, False), (pipe, True)):
+        t = r.timings
+        assert OLD_KEYS <= set(t) and t["frames"] == N_FRAMES and t["pipeline"] is p
+        assert t["wall_fps"] > 0 and t["wall_s"] > 0 and t["cpu_ms_per_frame"] >= 0
+        assert t["compile_s"] > 0
+
+
+def test_reads_at_most_the_pipeline_depth_ahead(scene):
+    cams, frames, tracker = scene
+    cap = MemoryCapture(cams, frames)
+    counting = CountingTracker(tracker, cap)
+    track_capture(counting, cap, seed=3, box=BOX, progress=False, pipeline=True)
+    assert len(counting.ahead) == N_FRAMES
+    # The queue holds PIPELINE_DEPTH carved frames and the thread carves one more.
+    assert max(counting.ahead) <= PIPELINE_DEPTH + 1
+    cap = MemoryCapture(cams, frames)
+    counting = CountingTracker(tracker, cap)
+    track_capture(counting, cap, seed=3, box=BOX, progress=False, pipeline=False)
+    assert counting.ahead == [0] * N_FRAMES  # sequential: exactly the frame being tracked
+
+
+@pytest.mark.parametrize("pipeline", [False, True])
+def test_a_carving_error_reaches_the_caller(scene, pipeline):
+    cams, frames, tracker = scene
+    before = {t.ident for t in threading.enumerate()}
+    with pytest.raises(ValueError, match="frame 4: corrupt"):
+        track_capture(tracker, MemoryCapture(cams, frames, fail_at=4), seed=3, box=BOX,
+                      progress=False, pipeline=pipeline)
+    alive = [t for t in threading.enumerate() if t.ident not in before]
+    assert not [t for t in alive if t.name == "volpose-carve"]

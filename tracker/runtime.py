@@ -1,0 +1,105 @@
+"""How JAX runs volpose's small per-frame programs on a CPU: threads and dispatch.
+
+volpose's hot paths are many small programs (one tracking step, one carve, one describe per
+frame), where the cost of starting a program matters more than its arithmetic. Two settings
+decide it, and :func:`configure_cpu` applies volpose's choice for both (the ``volpose``
+command does so before anything else; from Python, call it before the first JAX computation):
+
+- **one thread per kernel** (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false``,
+  ``OPENBLAS_NUM_THREADS=1``). Measured on the 2-core machine: the GPDM fit took 227 s with
+  the thread pools against 12 s single-threaded under load (per objective evaluation, median
+  84 against 34 ms), and 2 cm carving 5.2 against 3.3 ms (benchmarks/gpdm.py,
+  benchmarks/carving.py). Read once, when JAX starts: only before ``import jax``.
+- **synchronous dispatch** (``jax_cpu_enable_async_dispatch = False``). By default XLA:CPU
+  hands each program above a small cost to a worker thread and the caller waits for it; on
+  the 2-core machine that hand-over alone cost 0.3-0.6 ms per call (a sum of 70,000 floats:
+  0.40 ms asynchronous, 0.03 ms inline; the seed-shaped tracking step 2.06 against 1.15 ms,
+  jax 0.10.2, load average under 1). Read when JAX creates its CPU client (the first
+  computation).
+
+Both can be overridden: a user's own ``XLA_FLAGS`` / ``OPENBLAS_NUM_THREADS`` are kept, and
+``VOLPOSE_ASYNC_DISPATCH=1`` keeps JAX's asynchronous dispatch.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+from typing import Any
+
+__all__ = ["configure_cpu", "settings", "SINGLE_THREAD_XLA_FLAG"]
+
+#: The XLA flag that makes each CPU kernel run on the calling thread.
+SINGLE_THREAD_XLA_FLAG = "--xla_cpu_multi_thread_eigen=false"
+
+
+def configure_cpu(*, single_thread: bool = True, async_dispatch: bool | None = None
+                  ) -> dict[str, Any]:
+    """Apply volpose's CPU settings where it is still possible; return :func:`settings`.
+
+    Parameters
+    ----------
+    single_thread : bool
+        Default ``XLA_FLAGS`` and ``OPENBLAS_NUM_THREADS`` to one thread (only if JAX is not
+        imported yet, and never over a value the user set).
+    async_dispatch : bool, optional
+        JAX's asynchronous CPU dispatch; ``None`` (default): off, unless the environment says
+        ``VOLPOSE_ASYNC_DISPATCH=1``. Has no effect once JAX has run a computation.
+    """
+    if single_thread and "jax" not in sys.modules:
+        os.environ.setdefault("XLA_FLAGS", SINGLE_THREAD_XLA_FLAG)
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    if async_dispatch is None:
+        async_dispatch = os.environ.get("VOLPOSE_ASYNC_DISPATCH", "0") not in ("", "0")
+    import jax
+    from jax._src import xla_bridge
+
+    # The flag is read when the CPU client is made; changed later it would only misreport.
+    if not xla_bridge.backends_are_initialized():
+        jax.config.update("jax_cpu_enable_async_dispatch", bool(async_dispatch))
+    return settings()
+
+
+def settings() -> dict[str, Any]:
+    """Machine, device and the thread and dispatch settings in effect (for every report)."""
+    import jax
+
+    try:
+        available = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on every platform
+        available = os.cpu_count()
+    try:
+        load = [round(v, 2) for v in os.getloadavg()]
+    except OSError:  # pragma: no cover - not on every platform
+        load = []
+    threads = {k: os.environ[k] for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                                           "OPENBLAS_NUM_THREADS", "XLA_FLAGS")
+               if k in os.environ}
+    return {
+        "node": platform.node(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or platform.machine(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cores": os.cpu_count(),
+        "cores_available": available,
+        "jax_version": jax.__version__,
+        "jax_backend": jax.default_backend(),
+        "jax_devices": [str(d) for d in jax.devices()],
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "thread_env": threads,
+        "async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"]),
+        "x64": bool(jax.config.jax_enable_x64),
+        "load_average_start": load,
+    }
+
+
+def describe(s: dict[str, Any] | None = None) -> str:
+    """One line for a report: cores, device, XLA flags, dispatch, load."""
+    s = settings() if s is None else s
+    return (f"{s['cores']} cores ({s['cores_available']} available), {s['jax_backend']} "
+            f"({', '.join(s['jax_devices'])}), jax {s['jax_version']}, XLA_FLAGS="
+            f"{s['xla_flags'] or '(default: multi-threaded)'}, dispatch "
+            f"{'asynchronous' if s['async_dispatch'] else 'synchronous'}, load average "
+            f"{s['load_average_start']}")

@@ -229,6 +229,8 @@ def _add_train(sub) -> None:
     p.add_argument("--augment", type=int, default=None, metavar="K",
                    help="render each capture's ground truth on K random bodies in other clothes "
                         "too, for the back-mapping (default 4; 0: off)")
+    p.add_argument("--augment-stride", type=int, default=None, metavar="N",
+                   help="the augmentation bodies dance every N-th frame (default 2)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(run=_run_train)
 
@@ -236,15 +238,18 @@ def _add_train(sub) -> None:
 def _run_train(args) -> int:
     if args.out.suffix.lower() != ".npz":
         raise ValueError(f"{args.out}: the model file must end in .npz")
-    from tracker.training import DEFAULT_AUGMENT, train
+    from tracker.training import DEFAULT_AUGMENT, DEFAULT_AUGMENT_STRIDE, train
 
     augment = DEFAULT_AUGMENT if args.augment is None else args.augment
+    stride = DEFAULT_AUGMENT_STRIDE if args.augment_stride is None else args.augment_stride
     if augment < 0:
         raise ValueError(f"--augment must be >= 0, got {augment}")
+    if stride < 1:
+        raise ValueError(f"--augment-stride must be >= 1, got {stride}")
     model = train(args.captures, latent_dim=args.latent_dim, balanced=not args.unbalanced,
                   max_iters=args.iterations, optimiser=args.optimiser, seed=args.seed,
                   voxel=args.voxel, bins=args.bins, max_missing=args.max_missing,
-                  augment=augment, progress=True)
+                  augment=augment, augment_stride=stride, progress=True)
     model.save(args.out)
     print(model.summary())
     print(f"wrote {args.out}")

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -124,32 +123,11 @@ def load_average() -> list[float]:
 
 
 def machine_info() -> dict[str, Any]:
-    """Machine, device and thread settings of this process (for every report)."""
-    import jax
+    """Machine, device, thread and dispatch settings of this process (for every report):
+    :func:`tracker.runtime.settings`."""
+    from tracker.runtime import settings
 
-    try:
-        available = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not on every platform
-        available = os.cpu_count()
-    threads = {k: os.environ[k] for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS",
-                                           "OPENBLAS_NUM_THREADS", "XLA_FLAGS")
-               if k in os.environ}
-    return {
-        "node": platform.node(),
-        "machine": platform.machine(),
-        "processor": platform.processor() or platform.machine(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "cores": os.cpu_count(),
-        "cores_available": available,
-        "jax_version": jax.__version__,
-        "jax_backend": jax.default_backend(),
-        "jax_devices": [str(d) for d in jax.devices()],
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "thread_env": threads,
-        "x64": bool(jax.config.jax_enable_x64),
-        "load_average_start": load_average(),
-    }
+    return settings()
 
 
 def atomic_text(path: Path, text: str) -> Path:

@@ -350,8 +350,8 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         "step_default": {"compile_s": d_compile, "median_ms": d_ms, "fps": 1e3 / d_ms,
                          "cpu_ms_per_frame": 1e3 * d_cpu, "frames": n_frames,
                          "median_heading_error_deg": float(np.median(d_err)),
-                         "config": "volpose default: front-back windows + HMM, pose averaged "
-                                   "over particles"},
+                         "config": "volpose default: soft-neighbour back-mapping, front-back "
+                                   "windows + HMM, pose averaged over particles"},
         "numpy_loop": {"median_ms": numpy_ms, "fps": 1e3 / numpy_ms,
                        "cpu_ms_per_frame": 1e3 * cpu_np, "frames": numpy_frames},
         "speedup_step_vs_numpy": numpy_ms / step_ms,

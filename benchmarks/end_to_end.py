@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -47,12 +46,11 @@ TARGET_FPS = 100.0
 
 
 def _machine() -> dict:
-    import jax
+    """:func:`tracker.runtime.settings`, plus the short keys this report's table reads."""
+    from tracker.runtime import settings
 
-    return {"cpu_count": os.cpu_count(), "cores_available": len(os.sched_getaffinity(0)),
-            "platform": platform.platform(), "jax": jax.__version__,
-            "device": str(jax.devices()[0]), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"])}
+    s = settings()
+    return {**s, "cpu_count": s["cores"], "device": s["jax_devices"][0], "jax": s["jax_version"]}
 
 
 class InMemoryCapture:

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import statistics
 import sys
 import time
@@ -186,13 +185,11 @@ def numpy_step(npm: dict, particles, log_w, heading, keys, n, rng) -> tuple:
 
 
 def _machine() -> dict:
-    import jax
+    """:func:`tracker.runtime.settings`, plus the short keys this report's table reads."""
+    from tracker.runtime import settings
 
-    return {"cpu_count": os.cpu_count(), "cores_available": len(os.sched_getaffinity(0)),
-            "platform": platform.platform(), "jax": jax.__version__,
-            "device": str(jax.devices()[0]), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"]),
-            "x64": bool(jax.config.jax_enable_x64)}
+    s = settings()
+    return {**s, "cpu_count": s["cores"], "device": s["jax_devices"][0], "jax": s["jax_version"]}
 
 
 def _fit(seed: int, iters: int):

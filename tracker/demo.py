@@ -53,7 +53,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -433,22 +432,10 @@ def nearest_training_pose_rms(train_truth, test_truth) -> float:
 
 
 def _machine() -> dict[str, Any]:
-    import jax
+    """Machine, device, thread and dispatch settings (:func:`tracker.runtime.settings`)."""
+    from tracker.runtime import settings
 
-    try:
-        load = [round(v, 2) for v in os.getloadavg()]
-    except OSError:  # pragma: no cover - not on every platform
-        load = []
-    return {
-        "cores": os.cpu_count(),
-        "jax_backend": jax.default_backend(),
-        "jax_devices": [str(d) for d in jax.devices()],
-        "jax_version": jax.__version__,
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "load_average_start": load,
-    }
+    return settings()
 
 
 @dataclass

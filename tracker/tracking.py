@@ -701,12 +701,10 @@ def _timings(times: dict[str, list[float]], compile_s: float) -> dict[str, Any]:
 
 
 def _threads() -> str:
-    import os
+    """Cores, device, XLA flags, dispatch and load (:func:`tracker.runtime.describe`)."""
+    from tracker.runtime import describe
 
-    dispatch = ("asynchronous" if jax.config.values["jax_cpu_enable_async_dispatch"]
-                else "synchronous")
-    return (f"{os.cpu_count()} cores; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; "
-            f"{dispatch} dispatch; backend {jax.default_backend()}")
+    return describe()
 
 
 #: Carved frames that may wait for the tracker when :func:`track_capture` pipelines.

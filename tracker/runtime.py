@@ -13,9 +13,10 @@ command does so before anything else; from Python, call it before the first JAX 
 - **synchronous dispatch** (``jax_cpu_enable_async_dispatch = False``). By default XLA:CPU
   hands each program above a small cost to a worker thread and the caller waits for it; on
   the 2-core machine that hand-over alone cost 0.3-0.6 ms per call (a sum of 70,000 floats:
-  0.40 ms asynchronous, 0.03 ms inline; the seed-shaped tracking step 2.06 against 1.15 ms,
-  jax 0.10.2, load average under 1). Read when JAX creates its CPU client (the first
-  computation).
+  0.40 ms asynchronous, 0.03 ms inline; the seed-shaped tracking step 2.06 against 1.15 ms;
+  jax 0.10.2, load average under 1, timing scripts not shipped; ``python -m
+  benchmarks.tracking --async-dispatch`` runs the shipped benchmark the old way). Read when
+  JAX creates its CPU client (the first computation).
 
 Both can be overridden: a user's own ``XLA_FLAGS`` / ``OPENBLAS_NUM_THREADS`` are kept, and
 ``VOLPOSE_ASYNC_DISPATCH=1`` keeps JAX's asynchronous dispatch.

@@ -12,7 +12,12 @@ single-threaded: on this shared 2-core machine it was 10-20x faster than the def
 (see the threads rows). Peer: GPy's GPLVM (no dynamics) with scipy's L-BFGS-B at the same
 evaluation budgets, under the same thread setting, when GPy is importable (a bench-only extra);
 otherwise its row says "skipped". Ratios are given in wall time and in process CPU time (the
-fits and the peer run one after the other, so other users' load can differ between them).
+fits and the peer run one after the other, so other users' load can differ between them), and
+per evaluation (GPy's L-BFGS-B stops at its own convergence test; ours runs the whole budget).
+"single-thread" means one thread per XLA kernel as volpose configures it: XLA:CPU still runs
+each program on its intra-op pool (threads named tf_XLAEigen, one per schedulable core, sized
+when jaxlib loads), and its YNNPACK matrix products split across that pool (SlinkyThreadPool),
+so a fit's CPU time can exceed its wall time; GPy runs on one thread.
 Every subprocess applies ``tracker.runtime.configure_cpu`` (synchronous JAX CPU dispatch).
 """
 
@@ -150,6 +155,12 @@ def _thread_probe(n: int, D: int, d: int, repeats: int) -> dict:
     )
     vg = _objective.value_and_grad_parts_jit
     jax.block_until_ready(vg(jnp.asarray(X), obs, dyn, None, *args))
+    # The same value and gradient by plain autodiff through the terms (the objective's
+    # written-out gradient rule replaces this); timed interleaved with it.
+    vg_auto = jax.jit(jax.value_and_grad(
+        lambda *a: sum(v for k, v in _objective.gpdm_terms(*a).items() if k != "w"),
+        argnums=(0, 1, 2, 3)))
+    jax.block_until_ready(vg_auto(jnp.asarray(X), obs, dyn, None, *args))
     A = rng.standard_normal((n, n))
     K = jnp.asarray(A @ A.T / n + np.eye(n))
     B = jnp.asarray(rng.standard_normal((n, D)))
@@ -160,19 +171,26 @@ def _thread_probe(n: int, D: int, d: int, repeats: int) -> dict:
 
     jax.block_until_ready(chol_solve(K, B))
 
-    def times(f):
-        ts = []
+    def times(*fs):
+        """Median and min ms of each of ``fs``, interleaved (load drifts alike for all)."""
+        ts = [[] for _ in fs]
         for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(f())
-            ts.append(time.perf_counter() - t0)
-        return 1e3 * float(np.median(ts)), 1e3 * float(np.min(ts))
+            for f, t in zip(fs, ts, strict=True):
+                t0 = time.perf_counter()
+                jax.block_until_ready(f())
+                t.append(time.perf_counter() - t0)
+        return [(1e3 * float(np.median(t)), 1e3 * float(np.min(t))) for t in ts]
 
-    og = times(lambda: vg(jnp.asarray(X), obs, dyn, None, *args))
-    ch = times(lambda: chol_solve(K, B))
+    og, oa, ch = times(
+        lambda: vg(jnp.asarray(X), obs, dyn, None, *args),
+        lambda: vg_auto(jnp.asarray(X), obs, dyn, None, *args),
+        lambda: chol_solve(K, B),
+    )
     return {
         "objective_grad_ms": og[0],
         "objective_grad_min_ms": og[1],
+        "objective_grad_autodiff_ms": oa[0],
+        "objective_grad_autodiff_min_ms": oa[1],
         "cholesky_solve_ms": ch[0],
         "cholesky_solve_min_ms": ch[1],
     }
@@ -300,6 +318,12 @@ def run(args: argparse.Namespace) -> dict:
                     best[f"lbfgs-{b}"]["cpu_s"] - best[f"lbfgs-{b}"]["compile_cpu_s"] + compile_cpu
                 )
                 / peer[str(b)]["cpu_s"],
+                # GPy's L-BFGS-B may stop before the budget (its convergence test) while ours
+                # runs every evaluation: the cost of one evaluation compares regardless.
+                "per_evaluation_run": (
+                    best[f"lbfgs-{b}"]["run_s"] / best[f"lbfgs-{b}"]["evaluations"]
+                )
+                / (peer[str(b)]["run_s"] / peer[str(b)]["evaluations"]),
             }
             for b in budgets
         }
@@ -396,7 +420,8 @@ def table(r: dict) -> str:
             lines.append(
                 f"volpose / GPy time at budget {b}: {ratio['with_compile']:.2f} with our compile, "
                 f"{ratio['run_only']:.2f} run only; CPU time with our compile "
-                f"{ratio['cpu_with_compile']:.2f}"
+                f"{ratio['cpu_with_compile']:.2f}; run time per evaluation "
+                f"{ratio['per_evaluation_run']:.2f}"
             )
     lines.append(f"predictions in the parent process: {_flags(m)}")
     for name, p in r["predict"].items():
@@ -408,7 +433,9 @@ def table(r: dict) -> str:
     for name, t in r.get("threads", {}).items():
         lines.append(
             f"threads {name:<14} {_flags(t)}: objective+grad median "
-            f"{t['objective_grad_ms']:.2f} / min {t['objective_grad_min_ms']:.2f} ms; "
+            f"{t['objective_grad_ms']:.2f} / min {t['objective_grad_min_ms']:.2f} ms "
+            f"(plain autodiff {t['objective_grad_autodiff_ms']:.2f} / "
+            f"{t['objective_grad_autodiff_min_ms']:.2f}); "
             f"{n}x{n} Cholesky solve ({r['sizes']['D']} rhs) median "
             f"{t['cholesky_solve_ms']:.2f} / min "
             f"{t['cholesky_solve_min_ms']:.2f} ms"

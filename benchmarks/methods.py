@@ -65,6 +65,8 @@ TRACKERS = ("seed", "volpose")
 PER_FRAME = ("nearest", "regress", "backmap")
 #: Every method, in table order.
 METHODS = ("seed", "nearest", "regress", "backmap", "volpose")
+#: Timed runs of each tracker's compiled batch program (frames/s from their median).
+TIMED_RUNS = 3
 
 #: The seed paper's settings that the benchmark pins (everything else: TrackingParams()).
 SEED_BINS = (5, 16, 2)
@@ -151,7 +153,8 @@ def _timed_twice(fn):
 
 def run_tracker(method: str, model, params: TrackingParams, tests, *, seed: int = 0
                 ) -> MethodRun:
-    """A tracker over all test sequences in one ``run_batch`` call (timed twice).
+    """A tracker over all test sequences in one ``run_batch`` call (then the compiled scan
+    timed :data:`TIMED_RUNS` times: frames/s from the median).
 
     Parameters
     ----------
@@ -186,19 +189,25 @@ def run_tracker(method: str, model, params: TrackingParams, tests, *, seed: int 
         for b in range(len(tests))]))
     init_s = time.perf_counter() - t0
     scan = getattr(tracking, "_tracker_run_batch", None)
-    t0 = time.perf_counter()
-    if scan is not None:
-        jax.block_until_ready(scan(tracker.filter, tracker._pose_args, states, obs,
-                                   jnp.asarray(valid), keys))
-        scan_s = time.perf_counter() - t0
-    else:  # the private program moved: time run_batch again and take the beliefs' time off
-        jax.block_until_ready(tracker.run_batch(obs, valid, keys))
-        scan_s = max(time.perf_counter() - t0 - init_s, 1e-9)
-    compile_s = max(first_s - init_s - scan_s, 0.0)
+    # The median of TIMED_RUNS runs: one run of a second or so moved by 10-20% with the load
+    # of this shared machine, as much as the methods differ.
+    runs = []
+    for _ in range(TIMED_RUNS):
+        t0 = time.perf_counter()
+        if scan is not None:
+            jax.block_until_ready(scan(tracker.filter, tracker._pose_args, states, obs,
+                                       jnp.asarray(valid), keys))
+            runs.append(time.perf_counter() - t0)
+        else:  # the private program moved: time run_batch again, the beliefs' time taken off
+            jax.block_until_ready(tracker.run_batch(obs, valid, keys))
+            runs.append(max(time.perf_counter() - t0 - init_s, 1e-9))
+    scan_s = float(np.median(runs))
+    compile_s = max(first_s - init_s - runs[0], 0.0)
     est = jax.device_get(est)
     frames = valid.size
     settings = _params_dict(params)
-    settings.update(init_s=init_s, fps_with_init=frames / (scan_s + init_s))
+    settings.update(init_s=init_s, fps_with_init=frames / (scan_s + init_s),
+                    run_s_each=[round(r, 4) for r in runs])
     return MethodRun(
         method=method, angles=np.asarray(est.angles, np.float64),
         heading=np.asarray(est.heading, np.float64),

@@ -20,6 +20,14 @@ Closed-form w (``log_w=None``): f is minimised over each w_k at
 optimiser runs). We substitute it at every evaluation (a profile objective); since df/dw = 0
 there, the gradient w.r.t. X and theta equals the partial gradient at fixed w (envelope
 theorem), and jax.grad through the closed form gives exactly that.
+
+Gradient: :func:`neg_log_posterior` (and so :func:`fit_objective`) carries a written-out
+reverse-mode rule (Wang et al. 2008, appendix; Rasmussen & Williams 2006, eq. 5.9): with
+``A = K^-1 B`` each GP term's gradient w.r.t. its kernel matrix is
+``1/2 (p K^-1 - A S A^T)`` (p columns, S their weights), taken through the kernels by the chain
+rule, so nothing is traced through Cholesky factors or triangular solves. Only
+:func:`gpdm_terms` (the term-by-term values) stays plain autodiff, as the reference the rule is
+tested against.
 """
 
 from __future__ import annotations
@@ -27,9 +35,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 from jax.scipy.linalg import solve_triangular
 
-from gpdm_jax.kernels import kernel_matrix
+from gpdm_jax.kernels import kernel_matrix, sq_dist
 
 LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -68,7 +77,9 @@ def _triu_inverse(U: jax.Array, base: int = 192) -> jax.Array:
     solve with n right-hand sides (n = 350, one core: ~1 ms against ~4 ms); blocks of at most
     ``base`` rows use a triangular solve. One level (two 175-row solves at n = 350) runs as fast
     as two levels (four 88-row solves) and compiles to half the kernels: 0.4 against 0.7 s of
-    compile for Cholesky + inverse, ~7 ms either way (one core, under load).
+    compile for Cholesky + inverse, ~7 ms either way (one core, under load). Measured on the
+    175-row blocks alone, two levels were faster (see :func:`_logdet_inverse`, which uses
+    ``base=100``).
     """
     n = U.shape[0]
     if n <= base:
@@ -77,6 +88,33 @@ def _triu_inverse(U: jax.Array, base: int = 192) -> jax.Array:
     Ai, Bi = _triu_inverse(U[:h, :h], base), _triu_inverse(U[h:, h:], base)
     upper = -((Ai @ U[:h, h:]) @ Bi)
     return jnp.block([[Ai, upper], [jnp.zeros((n - h, h), U.dtype), Bi]])
+
+
+def _logdet_inverse(K: jax.Array, base: int = 100) -> tuple[jax.Array, jax.Array]:
+    """``(log|K|, K^-1)`` of the symmetric positive definite ``K (n, n)`` from its Cholesky factor.
+
+    ``K^-1 = U^-1 U^-T`` with ``U = L^T``. Above ``base`` rows the product is formed from the
+    2 x 2 blocks of the triangular ``U^-1 = [[P, E], [0, Q]]``:
+    ``[[P P^T + E E^T, E Q^T], [Q E^T, Q Q^T]]``, four half-size products instead of the dense
+    product's eight (it skips the zero block and the symmetric half); the result is exactly
+    symmetric. At n = 350: 3.8 against 4.8 ms for Cholesky + inverse (single-thread flags, load 1.5,
+    interleaved medians). The blocks P, Q are inverted with :func:`_triu_inverse` at the same
+    ``base``: for a 175-row block two levels (88-row solves) took 0.52 against 0.96 ms for
+    one triangular solve (load 2.4, interleaved medians of 100), because XLA:CPU's triangular
+    solve runs at about a fifth of its matrix product's rate.
+    """
+    n = K.shape[0]
+    L = jnp.linalg.cholesky(K)
+    logdet = 2.0 * jnp.sum(jnp.log(jnp.diag(L)))
+    U = L.T
+    if n <= base:
+        Ui = solve_triangular(U, jnp.eye(n, dtype=K.dtype), lower=False)
+        return logdet, Ui @ Ui.T
+    h = n // 2
+    P, Q = _triu_inverse(U[:h, :h], base), _triu_inverse(U[h:, h:], base)
+    E = -((P @ U[:h, h:]) @ Q)
+    top_right = E @ Q.T
+    return logdet, jnp.block([[P @ P.T + E @ E.T, top_right], [top_right.T, Q @ Q.T]])
 
 
 @jax.custom_jvp
@@ -89,8 +127,9 @@ def _chol_logdet_quad(K: jax.Array, B: jax.Array):
     here): ``d log|K| = tr(K^-1 dK)`` and ``d q_k = 2 a_k^T db_k - a_k^T dK a_k`` with
     ``a = K^-1 B``. The GPDM objective + gradient at N = 350, D = 160 took about half the time
     (one core, measured). The gradient needs the whole K^-1 (every entry of dK/dX contributes);
-    it is formed from the Cholesky factor as ``U^-1 U^-T`` (``U = L^T``), never used to solve
-    for the value.
+    it is formed from the Cholesky factor (:func:`_logdet_inverse`), never used to solve for
+    the value. :func:`gpdm_terms` differentiates through this; the objective itself has its own
+    whole-gradient rule (:func:`neg_log_posterior_and_terms`).
     """
     L = jnp.linalg.cholesky(K)
     Z = solve_triangular(L, B, lower=True)
@@ -101,16 +140,12 @@ def _chol_logdet_quad(K: jax.Array, B: jax.Array):
 def _chol_logdet_quad_jvp(primals, tangents):
     K, B = primals
     dK, dB = tangents
-    L = jnp.linalg.cholesky(K)
-    # K^-1 = U^-1 U^-T with U = L^T; products in the A @ B and A @ B.T forms, which XLA's CPU
-    # dot runs 2-3x faster than A.T @ B.
-    Ui = _triu_inverse(L.T)
-    Kinv = Ui @ Ui.T
+    logdet, Kinv = _logdet_inverse(K)
     # The gradient needs K^-1 anyway, so the quadratic forms come from it with one matrix
     # product instead of a triangular solve with p right-hand sides (XLA:CPU's triangular solve
     # is several times slower than its product; the values agree to rounding, ~1e-15 relative).
     A = Kinv @ B
-    out = (2.0 * jnp.sum(jnp.log(jnp.diag(L))), jnp.sum(B * A, axis=0))
+    out = (logdet, jnp.sum(B * A, axis=0))
     d_logdet = jnp.sum(Kinv * dK)
     d_q = 2.0 * jnp.sum(A * dB, axis=0) - jnp.sum(A * (dK @ A), axis=0)
     return out, (d_logdet, d_q)
@@ -119,6 +154,42 @@ def _chol_logdet_quad_jvp(primals, tangents):
 def closed_form_w(q: jax.Array, n: int, kappa2) -> jax.Array:
     """Stationary point of f in w_k, ``sqrt(N / (q_k + 1/kappa^2))``, given q_k = y_k^T K^-1 y_k."""
     return jnp.sqrt(n / (q + 1.0 / kappa2))
+
+
+def _assemble_terms(
+    X, obs, dyn, log_w, N, D, n_pairs, start_idx, beta, M, kappa2,
+    obs_noise_floor, dyn_noise_floor, logdet_Y, q, logdet_X, qx,
+) -> dict:
+    """The named terms from the two GPs' log-determinants and quadratic forms (q, qx)."""
+    d = X.shape[1]
+    n_seq = start_idx.shape[0]
+    w = closed_form_w(q, N, kappa2) if log_w is None else jnp.exp(log_w)
+    obs_noise = jnp.exp(obs["log_noise"]) + obs_noise_floor
+    x_start = X[start_idx]
+    dyn_noise = jnp.exp(dyn["log_noise"]) + dyn_noise_floor
+    return {
+        "obs_const": 0.5 * D * N * LOG_2PI,
+        "obs_logdet": 0.5 * D * logdet_Y,
+        "obs_quad": 0.5 * jnp.sum(w * w * q),
+        "obs_logw": -N * jnp.sum(jnp.log(w)),
+        # M (log theta1 + log theta2 + log theta3), theta1 = ell^-2, theta3 = 1 / noise
+        "prior_theta": M
+        * (-2.0 * obs["log_lengthscale"] + obs["log_variance"] - jnp.log(obs_noise)),
+        # half-normal prior on w_k with variance kappa^2, with its normaliser
+        "prior_w": -D * np.log(2.0)
+        + 0.5 * D * jnp.log(2.0 * np.pi * kappa2)
+        + jnp.sum(w * w) / (2.0 * kappa2),
+        "dyn_const": beta * 0.5 * d * n_pairs * LOG_2PI,
+        "dyn_logdet": beta * 0.5 * d * logdet_X,
+        "dyn_quad": beta * 0.5 * jnp.sum(qx),
+        "x1_const": beta * 0.5 * n_seq * d * LOG_2PI,
+        "x1_quad": beta * 0.5 * jnp.sum(x_start * x_start),
+        "prior_thetad": dyn["log_linear"]
+        - 2.0 * dyn["log_lengthscale"]
+        + dyn["log_variance"]
+        - jnp.log(dyn_noise),
+        "w": w,
+    }
 
 
 def gpdm_terms(
@@ -139,6 +210,9 @@ def gpdm_terms(
 ) -> dict:
     """Every term of the negative log posterior, named as in the reference files.
 
+    Plain JAX (differentiable term by term with autodiff); :func:`neg_log_posterior_and_terms`
+    gives the same values with a written-out gradient of their sum.
+
     Parameters
     ----------
     X : (N, d) latent points; Y : (N, D) centred data.
@@ -154,56 +228,167 @@ def gpdm_terms(
     dict of scalar terms (their sum is the negative log posterior) plus ``"w"`` (D,).
     """
     N, D = Y.shape
-    d = X.shape[1]
-    n_pairs = in_idx.shape[0]
-    n_seq = start_idx.shape[0]
-
     # Observation term f_Y: y_k ~ N(0, K_Y / w_k^2).
-    obs_k = obs_kernel_params(obs, obs_noise_floor, jitter)
-    KY = kernel_matrix(OBS_KERNEL, obs_k, X)
+    KY = kernel_matrix(OBS_KERNEL, obs_kernel_params(obs, obs_noise_floor, jitter), X)
     logdet_Y, q = _chol_logdet_quad(KY, Y)
-    w = closed_form_w(q, N, kappa2) if log_w is None else jnp.exp(log_w)
-    obs_noise = jnp.exp(obs["log_noise"]) + obs_noise_floor
-    terms = {
-        "obs_const": 0.5 * D * N * LOG_2PI,
-        "obs_logdet": 0.5 * D * logdet_Y,
-        "obs_quad": 0.5 * jnp.sum(w * w * q),
-        "obs_logw": -N * jnp.sum(jnp.log(w)),
-        # M (log theta1 + log theta2 + log theta3), theta1 = ell^-2, theta3 = 1 / noise
-        "prior_theta": M
-        * (-2.0 * obs["log_lengthscale"] + obs["log_variance"] - jnp.log(obs_noise)),
-        # half-normal prior on w_k with variance kappa^2, with its normaliser
-        "prior_w": -D * np.log(2.0)
-        + 0.5 * D * jnp.log(2.0 * np.pi * kappa2)
-        + jnp.sum(w * w) / (2.0 * kappa2),
-    }
-
     # Dynamics term f_X (times beta): X_out ~ N(0, K_X) column-wise, plus x_s ~ N(0, I).
     dyn_k = dyn_kernel_params(dyn, dyn_noise_floor, jitter)
+    KX = kernel_matrix(DYN_KERNEL, dyn_k, X[in_idx])
+    logdet_X, qx = _chol_logdet_quad(KX, X[out_idx])
+    return _assemble_terms(
+        X, obs, dyn, log_w, N, D, in_idx.shape[0], start_idx, beta, M, kappa2,
+        obs_noise_floor, dyn_noise_floor, logdet_Y, q, logdet_X, qx,
+    )
+
+
+def _rbf_chain(G: jax.Array, K_rbf: jax.Array, r2: jax.Array, Xs: jax.Array, ell2):
+    """Gradient of ``sum(G * K)`` through an RBF part ``K_rbf`` of K (G symmetric).
+
+    ``dK_ij / dx_i = -K_rbf_ij (x_i - x_j) / ell^2``, ``dK / dlog ell = K_rbf r2 / ell^2``,
+    ``dK / dlog s2 = K_rbf``. Returns (d/dXs (n, q), d/dlog ell, d/dlog s2).
+    """
+    H = G * K_rbf
+    gX = (-2.0 / ell2) * (jnp.sum(H, axis=1)[:, None] * Xs - H @ Xs)
+    return gX, jnp.sum(H * r2) / ell2, jnp.sum(H)
+
+
+def _terms_and_gradient(
+    X, obs, dyn, log_w, Y, in_idx, out_idx, start_idx, beta, M, kappa2,
+    obs_noise_floor, dyn_noise_floor, jitter,
+):
+    """:func:`gpdm_terms` and the gradient of their sum w.r.t. ``(X, obs, dyn, log_w)``.
+
+    For ``p`` columns B of one GP with weights S, ``1/2 p log|K| + 1/2 tr(S B^T K^-1 B)`` has
+    ``d/dK = 1/2 (p K^-1 - A S A^T)``, ``A = K^-1 B``, and ``d/dB = A S``; the observation GP
+    has B = Y, S = W^2 (the closed-form w needs no chain term: f is stationary in w there), the
+    dynamics GP B = X_out, S = beta I. Everything else is elementwise.
+    """
+    N, D = Y.shape
+    d = X.shape[1]
+
+    # Observation GP.
+    ell2 = jnp.exp(2.0 * obs["log_lengthscale"])
+    e_noise = jnp.exp(obs["log_noise"])
+    r2 = sq_dist(X, X)
+    K_rbf = jnp.exp(obs["log_variance"]) * jnp.exp(-0.5 * r2 / ell2)
+    KY = K_rbf + (e_noise + obs_noise_floor + jitter) * jnp.eye(N, dtype=X.dtype)
+    logdet_Y, KYi = _logdet_inverse(KY)
+    A = KYi @ Y
+    q = jnp.sum(Y * A, axis=0)
+
+    # Dynamics GP.
     X_in, X_out = X[in_idx], X[out_idx]
-    KX = kernel_matrix(DYN_KERNEL, dyn_k, X_in)
-    logdet_X, qx = _chol_logdet_quad(KX, X_out)
-    x_start = X[start_idx]
-    dyn_noise = jnp.exp(dyn["log_noise"]) + dyn_noise_floor
-    terms |= {
-        "dyn_const": beta * 0.5 * d * n_pairs * LOG_2PI,
-        "dyn_logdet": beta * 0.5 * d * logdet_X,
-        "dyn_quad": beta * 0.5 * jnp.sum(qx),
-        "x1_const": beta * 0.5 * n_seq * d * LOG_2PI,
-        "x1_quad": beta * 0.5 * jnp.sum(x_start * x_start),
-        "prior_thetad": dyn["log_linear"]
-        - 2.0 * dyn["log_lengthscale"]
-        + dyn["log_variance"]
-        - jnp.log(dyn_noise),
+    n_pairs = X_in.shape[0]
+    ell2_d = jnp.exp(2.0 * dyn["log_lengthscale"])
+    e_noise_d = jnp.exp(dyn["log_noise"])
+    r2_d = sq_dist(X_in, X_in)
+    K_rbf_d = jnp.exp(dyn["log_variance"]) * jnp.exp(-0.5 * r2_d / ell2_d)
+    K_lin = jnp.exp(dyn["log_linear"]) * (X_in @ X_in.T)
+    KX = K_rbf_d + K_lin + (e_noise_d + dyn_noise_floor + jitter) * jnp.eye(n_pairs, dtype=X.dtype)
+    logdet_X, KXi = _logdet_inverse(KX)
+    A_d = KXi @ X_out
+    qx = jnp.sum(X_out * A_d, axis=0)
+
+    terms = _assemble_terms(
+        X, obs, dyn, log_w, N, D, n_pairs, start_idx, beta, M, kappa2,
+        obs_noise_floor, dyn_noise_floor, logdet_Y, q, logdet_X, qx,
+    )
+    w2 = terms["w"] ** 2
+
+    G = 0.5 * D * KYi - 0.5 * ((A * w2) @ A.T)
+    gX, g_ell, g_var = _rbf_chain(G, K_rbf, r2, X, ell2)
+    g_obs = {
+        "log_lengthscale": g_ell - 2.0 * M,
+        "log_variance": g_var + M,
+        "log_noise": e_noise * (jnp.trace(G) - M / (e_noise + obs_noise_floor)),
     }
-    terms["w"] = w
-    return terms
+    # d/dlog w_k of 1/2 w^2 q - N log w + w^2 / (2 kappa^2)
+    g_w = None if log_w is None else w2 * (q + 1.0 / kappa2) - N
+
+    G_d = (0.5 * beta) * (d * KXi - A_d @ A_d.T)
+    gX_in, g_ell_d, g_var_d = _rbf_chain(G_d, K_rbf_d, r2_d, X_in, ell2_d)
+    gX_in = gX_in + (2.0 * jnp.exp(dyn["log_linear"])) * (G_d @ X_in)
+    g_dyn = {
+        "log_linear": jnp.sum(G_d * K_lin) + 1.0,
+        "log_lengthscale": g_ell_d - 2.0,
+        "log_variance": g_var_d + 1.0,
+        "log_noise": e_noise_d * (jnp.trace(G_d) - 1.0 / (e_noise_d + dyn_noise_floor)),
+    }
+    gX = (
+        gX.at[in_idx].add(gX_in)
+        .at[out_idx].add(beta * A_d)
+        .at[start_idx].add(beta * X[start_idx])
+    )
+    return terms, (gX, g_obs, g_dyn, g_w)
+
+
+def _total(terms: dict) -> jax.Array:
+    return sum(v for k, v in terms.items() if k != "w")
+
+
+_CONST_NAMES = ("Y", "in_idx", "out_idx", "start_idx", "beta", "M", "kappa2",
+                "obs_noise_floor", "dyn_noise_floor", "jitter")
+
+
+@jax.custom_vjp
+def neg_log_posterior_and_terms(
+    X, obs, dyn, log_w, Y, in_idx, out_idx, start_idx, beta, M, kappa2,
+    obs_noise_floor, dyn_noise_floor, jitter,
+) -> tuple[jax.Array, dict]:
+    """``(f, terms)``: the negative log posterior and :func:`gpdm_terms` (same arguments).
+
+    Reverse-mode differentiable in ``X``, ``obs``, ``dyn`` and ``log_w`` through the written-out
+    gradient of :func:`_terms_and_gradient`: value + gradient at N = 350, D = 160, d = 6 took a
+    median 14.8 against 17.3 ms for autodiff of :func:`gpdm_terms` with the same inverse
+    (benchmarks/gpdm.py, interleaved, load ~4). The terms are values only: differentiating one
+    of them, or f w.r.t. the data or a constant, raises ``TypeError`` (use :func:`gpdm_terms`).
+    """
+    terms = gpdm_terms(
+        X, obs, dyn, log_w, Y, in_idx, out_idx, start_idx, beta, M, kappa2,
+        obs_noise_floor, dyn_noise_floor, jitter,
+    )
+    terms = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in terms.items()}
+    return _total(terms), terms
+
+
+def _nlp_fwd(*primals):
+    for name, p in zip(_CONST_NAMES, primals[4:], strict=True):
+        if any(leaf.perturbed for leaf in jax.tree.leaves(p)):
+            raise TypeError(
+                f"the GPDM objective's gradient covers X, obs, dyn and log_w only, not {name}; "
+                "differentiate gpdm_terms instead"
+            )
+    terms, grads = _terms_and_gradient(*(jax.tree.map(lambda a: a.value, p) for p in primals))
+    terms = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in terms.items()}
+    return (_total(terms), terms), grads
+
+
+def _nlp_bwd(grads, cotangents):
+    ct_f, ct_terms = cotangents
+    if not all(isinstance(c, SymbolicZero) for c in ct_terms.values()):
+        raise TypeError(
+            "the terms of neg_log_posterior_and_terms are values only; differentiate their "
+            "sum f, or gpdm_terms term by term"
+        )
+    if isinstance(ct_f, SymbolicZero):
+        scaled = jax.tree.map(jnp.zeros_like, grads)
+    else:
+        scaled = jax.tree.map(lambda g: ct_f * g, grads)
+    return (*scaled, *([None] * len(_CONST_NAMES)))
+
+
+neg_log_posterior_and_terms.defvjp(_nlp_fwd, _nlp_bwd, symbolic_zeros=True)
 
 
 def neg_log_posterior(*a, **kw) -> jax.Array:
-    """Sum of :func:`gpdm_terms` (same arguments): Wang's ``gpdmlikelihood`` value."""
-    terms = gpdm_terms(*a, **kw)
-    return sum(v for k, v in terms.items() if k != "w")
+    """Wang's ``gpdmlikelihood`` value (arguments of :func:`gpdm_terms`), with the fast gradient.
+
+    Positional arguments only are passed through the custom gradient; keywords fall back to
+    the sum of :func:`gpdm_terms` (plain autodiff).
+    """
+    if kw:
+        return _total(gpdm_terms(*a, **kw))
+    return neg_log_posterior_and_terms(*a)[0]
 
 
 def objective_args(y: dict, args: dict, log_w) -> tuple:
@@ -223,9 +408,7 @@ def fit_objective(y: dict, args: dict):
     :func:`gpdm_terms` ride along as the solver's auxiliary output, so the fit reports them at
     the final point without compiling a second function.
     """
-    terms = gpdm_terms(*objective_args(y, args, y.get("log_w")))
-    f = sum(v for k, v in terms.items() if k != "w")
-    return f, {k: jnp.asarray(v, dtype=jnp.float64) for k, v in terms.items()}
+    return neg_log_posterior_and_terms(*objective_args(y, args, y.get("log_w")))
 
 
 neg_log_posterior_jit = jax.jit(neg_log_posterior)

@@ -116,9 +116,16 @@ _TAGS: frozenset = frozenset()
 # XLA:CPU options for the solver's programs. XLA's older elemental emitters compile the GPDM
 # chunk in about half the time of its default MLIR fusion emitters (compile CPU seconds 4.8
 # against 10.4, N = 350, one core, load ~5) at the same run time: the step's time goes into
-# matrix products and LAPACK calls, not into the generated elementwise kernels. A jaxlib that
-# no longer knows the option compiles with its defaults.
-CPU_COMPILER_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False}
+# matrix products and LAPACK calls, not into the generated elementwise kernels. LLVM
+# optimisation level 1 instead of 2 takes another ~15% off (GPDM fit, N = 350, budget 300:
+# compile CPU seconds 2.86 / 2.93 / 3.13 against 3.33 / 3.48 / 3.68, run 4.46 / 4.30 / 4.37
+# against 4.44 / 3.49 / 5.21 s, interleaved, load ~3.2); level 0 compiles in 1.4 s but runs
+# the elementwise kernels half as fast (run 9.3 s). A jaxlib that no longer knows an option
+# compiles with its defaults.
+CPU_COMPILER_OPTIONS: dict[str, Any] = {
+    "xla_cpu_use_fusion_emitters": False,
+    "xla_backend_optimization_level": 1,
+}
 
 
 def _compile(lowered: Any) -> Any:

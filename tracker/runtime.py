@@ -9,7 +9,13 @@ command does so before anything else; from Python, call it before the first JAX 
   ``OPENBLAS_NUM_THREADS=1``). Measured on the 2-core machine: the GPDM fit took 227 s with
   the thread pools against 12 s single-threaded under load (per objective evaluation, median
   84 against 34 ms), and 2 cm carving 5.2 against 3.3 ms (benchmarks/gpdm.py,
-  benchmarks/carving.py). Read once, when JAX starts: only before ``import jax``.
+  benchmarks/carving.py). Read once, when JAX starts: only before ``import jax``. It is not
+  a single thread overall: XLA:CPU still runs each program on its intra-op pool (threads
+  named ``tf_XLAEigen``, one per schedulable core, sized when jaxlib loads) and splits its
+  YNNPACK matrix products over it, so a GPDM fit's CPU time exceeds its wall time (about
+  1.8x at budget 300). No XLA flag tried shrinks that pool (``xla_cpu_use_xnnpack``,
+  ``xla_cpu_experimental_ynn_fusion_type``, ``xla_cpu_enable_concurrency_optimized_scheduler``);
+  only the process's CPU affinity at import does.
 - **synchronous dispatch** (``jax_cpu_enable_async_dispatch = False``). By default XLA:CPU
   hands each program above a small cost to a worker thread and the caller waits for it; on
   the 2-core machine that hand-over alone cost 0.3-0.6 ms per call (a sum of 70,000 floats:

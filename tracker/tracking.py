@@ -38,7 +38,7 @@ import numpy as np
 from gpdm_jax.gp import predict
 from gpdm_jax.model import Model
 from tracker import filter as pf_mod
-from tracker._kernels import MeanGP, gp_mean, mean_gp, variance_gp
+from tracker._kernels import MeanGP, gp_mean, inverse_cdf, mean_gp, variance_gp
 from tracker.filter import FilterParams, FilterState, ParticleFilter
 from tracker.output import PoseEstimates
 from tracker.volume_model import (
@@ -143,6 +143,22 @@ class TrackingParams:
         captures with ``"mean"`` against ``"particles"`` (same models, a script not shipped):
         salsa 19.3 -> 17.4 degrees mean RMS, chicken 12.5 -> 12.6; ``volpose bench`` compares
         the seed's configuration, which uses ``"mean"``.
+    pose_samples : int or None
+        ``"particles"`` only: the pose is regressed for this many particles drawn from the
+        weights (a systematic draw at fixed points, no randomness; see
+        ``_pose_from_particles``) instead of all of them (None). Default 50 of 200: measured
+        on the 8 test captures of ``volpose bench accuracy`` (same models, a script not
+        shipped) it changed the mean RMS error by at most 0.02 degrees, and made batch
+        tracking 14% faster (1150 against 1013 frames/s, interleaved runs, load 1.8).
+    neighbour_dims : int or None
+        The squared distances to the training descriptors (the ``"nearest"`` term and the
+        ``"neighbours"`` back-mapping) take their cross term ``(V - m).(V_j - m)`` in the
+        first ``neighbour_dims`` principal directions of the training descriptors (their mean
+        ``m``); the two squared norms stay exact. None (default): the full descriptor. It is a
+        speed knob that costs accuracy: on the same 8 captures 32 directions (95% of the
+        variance) made batch tracking about 10% faster and the error up to 1.4 degrees worse
+        (salsa petite 17.38 -> 18.76; the noisy capture 13.09 -> 13.61, behind the seed's
+        13.46), 64 directions 13.50 on the noisy capture.
     """
 
     n_particles: int = 200
@@ -170,7 +186,9 @@ class TrackingParams:
     back_mapping: str = "neighbours"
     neighbour_temperature: float = 0.1
     neighbour_floor: float = 0.5
+    neighbour_dims: int | None = None
     pose_estimate: str = "particles"
+    pose_samples: int | None = 50
 
     def __post_init__(self) -> None:
         checks = [
@@ -190,8 +208,12 @@ class TrackingParams:
             (self.back_mapping in BACK_MAPPINGS, f"back_mapping must be one of {BACK_MAPPINGS}"),
             (self.neighbour_temperature > 0, "neighbour_temperature must be positive"),
             (self.neighbour_floor >= 0, "neighbour_floor must be >= 0"),
+            (self.neighbour_dims is None or self.neighbour_dims >= 1,
+             "neighbour_dims must be None or >= 1"),
             (self.pose_estimate in POSE_ESTIMATES,
              f"pose_estimate must be one of {POSE_ESTIMATES}"),
+            (self.pose_samples is None or self.pose_samples >= 1,
+             "pose_samples must be None or >= 1"),
         ]
         for ok, message in checks:
             if not ok:
@@ -272,10 +294,11 @@ def make_params(model: Model, params: TrackingParams) -> dict:
     s2 = float(np.mean(np.sum(steps[keep] ** 2, axis=1))) if keep.any() else 1.0
     s = math.sqrt(max(s2, 1e-12))
     # The back-mapping GP's inputs: the training descriptors, then any augmentation bodies'.
-    train_V = np.asarray(model.backmap.X)
+    train_V = np.asarray(model.backmap.X, np.float64)
+    space = neighbour_space(train_V, params.neighbour_dims)
     if params.heading_term == "nearest":
         real = train_V[:len(X)]  # one body: "other moments" are frames apart in time
-        d2 = np.sum((real[:, None, :] - real[None, :, :]) ** 2, axis=-1)
+        d2 = _neighbour_d2(real, real, space)
         idx = np.arange(len(real))
         d2[np.abs(idx[:, None] - idx[None, :]) < NEAR_GAP] = np.inf
         finite = np.isfinite(d2).any(axis=1)
@@ -287,17 +310,31 @@ def make_params(model: Model, params: TrackingParams) -> dict:
     e0 = e0 if e0 > 0 else 1.0
     # One training step in descriptor space (within sequences): the neighbours' floor.
     real_V = train_V[:len(X)]
-    v_steps = np.sum(np.diff(real_V, axis=0)[keep] ** 2, axis=1) if keep.any() else np.ones(1)
+    if keep.any():
+        v_steps = _neighbour_d2(real_V[:-1][keep], real_V[1:][keep], space, pairwise=False)
+    else:
+        v_steps = np.ones(1)
     v_step2 = float(np.median(v_steps)) if v_steps.size else 1.0
     f64 = partial(jnp.asarray, dtype=jnp.float64)
-    train_V32 = jnp.asarray(train_V, jnp.float32)
+    f32 = partial(jnp.asarray, dtype=jnp.float32)
+    train_V32 = f32(train_V)
+    if space is None:
+        train_sq = jnp.sum(train_V32 * train_V32, axis=1)
+        projection = {}
+    else:
+        mean, basis = space
+        centred = train_V - mean
+        train_sq = f32(np.sum(centred ** 2, axis=1))
+        projection = {"desc_mean": f32(mean), "desc_basis": f32(basis),
+                      "train_C32": f32(centred @ basis)}
     return {
         "obs_var": variance_gp(model.gpdm.observation),  # float64: the seed's variance term
         # Per-frame means in float32 (tracker._kernels.MeanGP).
         "dyn32": mean_gp(model.gpdm.dynamics),
         "backmap32": mean_gp(model.backmap),
         "train_V32": train_V32,
-        "train_V32_sq": jnp.sum(train_V32 * train_V32, axis=1),
+        "train_V32_sq": train_sq,
+        **projection,
         "train_X32": jnp.asarray(backmap_targets(model.backmap), jnp.float32),
         "neighbour_floor": jnp.float32(params.neighbour_floor * v_step2),
         "nu": f64(2.0 * params.nu_scale * s2),
@@ -306,6 +343,35 @@ def make_params(model: Model, params: TrackingParams) -> dict:
         "reinit_sigma": f64(params.reinit_noise * s / math.sqrt(X.shape[1])),
         "psi_sigma": f64(params.heading_noise),
     }
+
+
+def neighbour_space(train_V: np.ndarray, dims: int | None
+                    ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The subspace of :attr:`TrackingParams.neighbour_dims`: the training descriptors' mean
+    ``(D,)`` and their first ``dims`` principal directions ``(D, dims)`` (float64), or None
+    (full descriptor distances) when ``dims`` is None or not below ``D`` or the rank."""
+    train_V = np.asarray(train_V, np.float64)
+    if dims is None or dims >= min(train_V.shape):
+        return None
+    mean = train_V.mean(axis=0)
+    _, _, vt = np.linalg.svd(train_V - mean, full_matrices=False)
+    return mean, vt[:dims].T
+
+
+def _neighbour_d2(A: np.ndarray, B: np.ndarray, space, *, pairwise: bool = True) -> np.ndarray:
+    """Squared descriptor distances as the tracker computes them (numpy, float64): exact, or
+    with the cross term in ``space`` (:func:`neighbour_space`). ``pairwise``: ``(len(A),
+    len(B))``; else row by row, ``(len(A),)``."""
+    if space is None:  # differences first: no cancellation between near-duplicate frames
+        diff = A[:, None, :] - B[None, :, :] if pairwise else A - B
+        return np.sum(diff * diff, axis=-1)
+    mean, basis = space
+    A, B = A - mean, B - mean
+    a2, b2 = np.sum(A * A, axis=1), np.sum(B * B, axis=1)
+    A, B = A @ basis, B @ basis
+    if pairwise:
+        return np.maximum(a2[:, None] + b2[None, :] - 2.0 * A @ B.T, 0.0)
+    return np.maximum(a2 + b2 - 2.0 * np.sum(A * B, axis=1), 0.0)
 
 
 def backmap_targets(posterior) -> np.ndarray:
@@ -352,16 +418,18 @@ def stack_observations(observations: list[VolumeObservation]) -> VolumeObservati
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=["gp", "gp32", "mean", "components"],
-         meta_fields=["average"])
+         meta_fields=["average", "samples"])
 @dataclass(frozen=True)
 class _PoseArgs:
-    """The pose regression's arrays, and (static) whether to average over the particles."""
+    """The pose regression's arrays, and (static) whether to average over the particles and
+    over how many of them (``samples``: None for all)."""
 
     gp: Any
     gp32: MeanGP
     mean: jax.Array
     components: jax.Array
     average: bool = True
+    samples: int | None = None
 
 
 def _angles(args: _PoseArgs, z):
@@ -377,9 +445,21 @@ def _pose_from_latent(args: _PoseArgs, x):
 
 
 def _pose_from_particles(args: _PoseArgs, particles, log_weights):
-    """The posterior mean of the pose latent over weighted particles ``(n, q)`` -> angles."""
+    """The posterior mean of the pose latent over weighted particles ``(n, q)`` -> angles.
+
+    With ``args.samples = m < n`` the mean is taken over ``m`` particles drawn from the weights
+    by the inverse CDF at the fixed points ``(k + 1/2) / m`` (a systematic draw with no
+    randomness): every particle of weight ``W`` is drawn about ``m W`` times, so the uniform
+    mean of the drawn poses estimates the weighted mean at ``m / n`` of the cost.
+    """
     w = jnp.exp(log_weights - jax.nn.logsumexp(log_weights)).astype(jnp.float32)
-    z = jnp.tensordot(w, gp_mean(args.gp32, particles), axes=1)
+    n = particles.shape[0]
+    if args.samples is not None and args.samples < n:
+        m = args.samples
+        idx = inverse_cdf((jnp.arange(m, dtype=jnp.float32) + 0.5) / m, w)
+        z = jnp.mean(gp_mean(args.gp32, jnp.take(particles, idx, axis=0)), axis=0)
+    else:
+        z = jnp.tensordot(w, gp_mean(args.gp32, particles), axes=1)
     return _angles(args, z.astype(jnp.float64))
 
 
@@ -414,6 +494,7 @@ class VolumeTracker:
 
     def __post_init__(self) -> None:
         dp = descriptor_params_of(self.model)
+        arrays = make_params(self.model, self.params)
         vm = GPDMVolumeModel(
             nz=dp.nz, na=dp.na, nr=dp.nr, psi_offsets=self.params.psi_offsets(),
             n_particles=self.params.n_particles, n_search=self.params.n_search,
@@ -421,17 +502,18 @@ class VolumeTracker:
             front_back=self.params.front_back, switch_prob=self.params.switch_prob,
             back_mapping=self.params.back_mapping,
             neighbour_temperature=self.params.neighbour_temperature,
+            projected="desc_basis" in arrays,
         )
         config = FilterParams(resample_threshold=self.params.resample_threshold,
                               reinit_log_likelihood=self.params.reinit_log_likelihood,
                               reinit_after_gap=self.params.reinit_after_gap)
-        object.__setattr__(self, "filter", ParticleFilter(vm, make_params(self.model, self.params),
-                                                          config))
+        object.__setattr__(self, "filter", ParticleFilter(vm, arrays, config))
         pca = self.model.pose_pca
         object.__setattr__(self, "_pose_args", _PoseArgs(
             self.model.pose_gp, mean_gp(self.model.pose_gp), jnp.asarray(pca.mean, jnp.float64),
             jnp.asarray(pca.components, jnp.float64),
-            average=self.params.pose_estimate == "particles"))
+            average=self.params.pose_estimate == "particles",
+            samples=self.params.pose_samples))
 
     @property
     def latent_dim(self) -> int:

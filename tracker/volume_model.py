@@ -142,6 +142,10 @@ class GPDMVolumeModel:
     neighbour_temperature : float
         ``"neighbours"`` only: the width of the soft nearest-neighbour weights, relative to
         the nearest squared distance.
+    projected : bool
+        The distances to the training descriptors take their cross term in a principal
+        subspace (``params`` then holds ``desc_mean``, ``desc_basis`` and ``train_C32``, and
+        ``train_V32_sq`` is ``|V_j - mean|^2``); False: in the full descriptor.
     """
 
     nz: int
@@ -156,6 +160,7 @@ class GPDMVolumeModel:
     switch_prob: float = 0.02
     back_mapping: str = "gp"
     neighbour_temperature: float = 0.1
+    projected: bool = False
 
     def __post_init__(self) -> None:
         if self.back_mapping not in BACK_MAPPINGS:
@@ -188,10 +193,18 @@ class GPDMVolumeModel:
         V = self.rotated(observation, psis).astype(jnp.float32)
         d2 = nearest = None
         if self.heading_term == "nearest" or self.back_mapping == "neighbours":
-            train = params["train_V32"]
-            # ||a - b||^2 = |a|^2 - 2 a.b + |b|^2: one (n_psi, N) matrix product.
-            d2 = jnp.maximum(jnp.sum(V * V, axis=1)[:, None] - 2.0 * V @ train.T
-                             + params["train_V32_sq"][None, :], 0.0)
+            if self.projected:
+                # ||a - b||^2 = |a - mu|^2 + |b - mu|^2 - 2 (a - mu).(b - mu), the cross term
+                # in the training descriptors' leading principal components (see
+                # neighbour_dims in tracker.tracking.TrackingParams).
+                Vc = V - params["desc_mean"][None, :]
+                cross = (Vc @ params["desc_basis"]) @ params["train_C32"].T
+                vv = jnp.sum(Vc * Vc, axis=1)
+            else:
+                # ||a - b||^2 = |a|^2 - 2 a.b + |b|^2: one (n_psi, N) matrix product.
+                cross = V @ params["train_V32"].T
+                vv = jnp.sum(V * V, axis=1)
+            d2 = jnp.maximum(vv[:, None] - 2.0 * cross + params["train_V32_sq"][None, :], 0.0)
             nearest = jnp.min(d2, axis=1)
         if self.back_mapping == "neighbours":
             # Soft nearest neighbours: training rows within a few times the nearest squared

@@ -147,3 +147,58 @@ def test_logdet_quad_derivative_matches_cholesky_autodiff(global_random_seed):
     want = derivatives(plain)(*inputs)
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
         np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-9 * float(jnp.abs(w).max()))
+
+
+def _small_problem(rng):
+    """Reference case a's shapes (N=40, D=12, d=3, two sequences), floors and jitter on."""
+    N, D, d = 40, 12, 3
+    X = 0.7 * rng.standard_normal((N, d))
+    Y = np.tanh(X @ rng.standard_normal((d, D))) + 0.05 * rng.standard_normal((N, D))
+    in_idx, out_idx = dynamics_pairs([0, 17], N)
+    consts = (jnp.asarray(Y - Y.mean(0)), jnp.asarray(in_idx), jnp.asarray(out_idx),
+              jnp.asarray(np.array([0, 17], dtype=np.int32)), 4.0, 1.0, 1e6, 1e-6, 1e-4, 1e-10)
+    obs = _j({"log_lengthscale": 0.2, "log_variance": -0.1, "log_noise": -3.0})
+    dyn = _j({"log_linear": -0.5, "log_lengthscale": 0.3, "log_variance": -0.2, "log_noise": -4.0})
+    return jnp.asarray(X), obs, dyn, jnp.asarray(0.3 * rng.standard_normal(D)), consts
+
+
+def test_written_out_gradient_matches_autodiff(global_random_seed):
+    """The objective's own reverse rule against jax.grad of the sum of gpdm_terms (plain
+    autodiff through the kernels and the Cholesky-based log-determinant rule), with the
+    closed-form w (the finite-difference and reference tests cover the joint w)."""
+    X, obs, dyn, _, consts = _small_problem(np.random.default_rng(global_random_seed))
+    log_w = None
+    auto = jax.jit(jax.value_and_grad(
+        lambda *a: sum(v for k, v in _objective.gpdm_terms(*a).items() if k != "w"),
+        argnums=(0, 1, 2, 3)))
+    f_want, g_want = auto(X, obs, dyn, log_w, *consts)
+    f_got, g_got = _objective.value_and_grad_parts_jit(X, obs, dyn, log_w, *consts)
+    np.testing.assert_allclose(float(f_got), float(f_want), rtol=1e-12)
+    scale = max(float(jnp.abs(g).max()) for g in jax.tree.leaves(g_want))
+    assert jax.tree.structure(g_got) == jax.tree.structure(g_want)
+    for got, want in zip(jax.tree.leaves(g_got), jax.tree.leaves(g_want), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-11 * scale)
+
+
+def test_blocked_inverse_matches_numpy(global_random_seed):
+    """log|K| and K^-1 from the blocked Cholesky inverse (two levels, uneven halves)."""
+    rng = np.random.default_rng(global_random_seed)
+    n = 37
+    A = rng.standard_normal((n, n + 2))
+    K = A @ A.T / n + 0.05 * np.eye(n)
+    logdet, Kinv = jax.jit(lambda K: _objective._logdet_inverse(K, base=10))(jnp.asarray(K))
+    np.testing.assert_allclose(float(logdet), np.linalg.slogdet(K)[1], rtol=1e-12)
+    np.testing.assert_allclose(Kinv, np.linalg.inv(K), rtol=1e-9, atol=1e-10 * np.abs(Kinv).max())
+    np.testing.assert_array_equal(np.asarray(Kinv), np.asarray(Kinv).T)
+
+
+def test_objective_terms_are_values_only():
+    """Differentiating a single term, or w.r.t. the data, is refused rather than wrong."""
+    X, obs, dyn, _, consts = _small_problem(np.random.default_rng(0))
+    # Traced under jit: both refusals come while tracing, before anything runs.
+    with pytest.raises(TypeError, match="values only"):
+        jax.jit(jax.grad(lambda X: _objective.neg_log_posterior_and_terms(
+            X, obs, dyn, None, *consts)[1]["obs_quad"]))(X)
+    with pytest.raises(TypeError, match="not Y"):
+        jax.jit(jax.grad(
+            lambda Y: _objective.neg_log_posterior(X, obs, dyn, None, Y, *consts[1:])))(consts[0])

@@ -180,9 +180,11 @@ def test_reinit_when_the_person_comes_back_turned(global_random_seed):
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "measured on this toy: the filter's pose error is mostly 5-20% above per-frame back-mapping "
-    "with its own heading search (clean 0.16 vs 0.13, jitter 0.25 vs 0.22, clutter 0.22 vs "
-    "0.18 rad); it wins for some seeds (2 of 0-4)"))
+    "measured on this toy (60 training frames): with the toy's tracker settings the filter's "
+    "pose error is 30-50% above per-frame back-mapping with its own 64-heading search (0.24-0.29 "
+    "against 0.18-0.19 rad, seeds 0-4); with dynamics noise 0.1 and the pose of the mean latent "
+    "it wins on 97 of seeds 0-99 (median ratio 0.87), not on all. On the bench's noisy capture "
+    "the filter wins: 13.09 against 14.46 degrees (volpose bench accuracy)"))
 def test_filter_beats_per_frame_backmapping(global_random_seed):
     """Noisy volumes (a third of the points replaced by clutter in the body's box): the
     filter's pose error is below that of back-mapping each frame on its own (no dynamics),
@@ -215,3 +217,34 @@ def test_filter_beats_per_frame_backmapping(global_random_seed):
     base = np.mean(pose_rms(model.latent_to_pose(np.stack(alone)), ph))
     filt = np.mean(pose_rms(est.angles, ph))
     assert filt < base, (filt, base)
+
+
+def test_pose_samples_give_the_weighted_mean():
+    """``pose_samples``: the pose latent averaged over a systematic draw from the weights. When
+    every weight is a multiple of ``1 / m`` the ``m`` drawn particles are each particle exactly
+    ``m W`` times, so the mean is the weighted mean over all particles; otherwise it stays
+    within the spread of the particles' poses."""
+    from tracker.tracking import _pose_from_particles
+
+    args = toy_tracker()._pose_args
+    X = jnp.asarray(np.asarray(toy_model().gpdm.latent)[::6][:8], jnp.float32)
+    with np.errstate(divide="ignore"):
+        lw = jnp.asarray(np.log([0.5, 0.25, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0]), jnp.float32)
+    every = np.asarray(_pose_from_particles(replace(args, samples=None), X, lw))
+    drawn = np.asarray(_pose_from_particles(replace(args, samples=4), X, lw))
+    np.testing.assert_allclose(drawn, every, atol=1e-5)
+    # By hand: the weighted mean of the particles' pose latents, then angles.
+    from gpdm_jax.gp import predict
+
+    z = np.asarray(predict(toy_model().pose_gp, np.asarray(X, np.float64))[0])
+    f = (np.array([0.5, 0.25, 0.25, 0, 0, 0, 0, 0]) @ z) @ np.asarray(args.components) + np.asarray(
+        args.mean)
+    c = f.shape[0] // 2
+    np.testing.assert_allclose(every, np.arctan2(f[c:], f[:c]), atol=1e-4)
+    # Weights that are not multiples of 1/m: the draw is off the weighted mean by less than
+    # the particles' poses are apart.
+    lw = jnp.asarray(np.log(np.linspace(1.0, 2.0, 8)), jnp.float32)
+    every = np.asarray(_pose_from_particles(replace(args, samples=None), X, lw))
+    drawn = np.asarray(_pose_from_particles(replace(args, samples=5), X, lw))
+    spread = np.ptp(np.asarray(toy_model().latent_to_pose(np.asarray(X, np.float64))), axis=0)
+    assert np.all(np.abs(drawn - every) <= 0.5 * spread + 1e-6)

@@ -196,17 +196,34 @@ def test_rotated_is_the_descriptor_turned_back():
     np.testing.assert_allclose(got, rotate(d, -any_psi), atol=2.5 / d.n_surface)
 
 
-@pytest.mark.parametrize(("term", "back_mapping"), [("nearest", "neighbours"), ("nearest", "gp"),
-                                                    ("variance", "gp")])
-def test_log_likelihood_is_eq4(term, back_mapping):
+def _reference_d2(train_V, A, B, dims):
+    """Squared distances ``(len(A), len(B))`` between descriptors: exact, or with the cross
+    term in the first ``dims`` principal directions of the training descriptors ``train_V``
+    (found here from the eigenvectors of their scatter matrix, not an SVD)."""
+    if dims is None:
+        return np.sum((A[:, None, :] - B[None, :, :]) ** 2, axis=-1)
+    mean = train_V.mean(axis=0)
+    _, vecs = np.linalg.eigh((train_V - mean).T @ (train_V - mean))
+    basis = vecs[:, ::-1][:, :dims]
+    A, B = A - mean, B - mean
+    return (np.sum(A**2, axis=1)[:, None] + np.sum(B**2, axis=1)[None, :]
+            - 2.0 * (A @ basis) @ (B @ basis).T)
+
+
+@pytest.mark.parametrize(("term", "back_mapping", "dims"),
+                         [("nearest", "neighbours", None), ("nearest", "neighbours", 8),
+                          ("nearest", "gp", None), ("variance", "gp", None)])
+def test_log_likelihood_is_eq4(term, back_mapping, dims):
     """The weights worked out candidate by candidate with the model's GPs, descriptor.rotate and
     the training descriptors (``e``: the seed's observation variance, or the squared distance to
     the nearest training descriptor; ``x^psi``: the back-mapping GP's mean, or the soft nearest
-    neighbours' weighted mean of the training latent points)."""
+    neighbours' weighted mean of the training latent points; ``dims``: the distances' cross
+    term in that many principal directions)."""
     from dataclasses import replace
 
     tracker = VolumeTracker(toy_model(), replace(PARAMS, heading_term=term, front_back=False,
-                                                 back_mapping=back_mapping))
+                                                 back_mapping=back_mapping, neighbour_dims=dims))
+    assert tracker.filter.model.projected == (dims is not None)
     vm, params = tracker.filter.model, tracker.filter.params
     model = toy_model()
     d = toy_descriptor(2.0, 0.3)
@@ -224,11 +241,13 @@ def test_log_likelihood_is_eq4(term, back_mapping):
     ref = np.full((16, len(psis)), np.nan)
     for j, psi in enumerate(psis):
         V = rotate(d, [-float(psi)])[0].astype(np.float64)
-        d2 = np.sum((train_V - V) ** 2, axis=1)
+        d2 = _reference_d2(train_V, V[None], train_V, dims)[0]
         if back_mapping == "gp":
             x_psi = model.descriptor_to_latent(V[None])[0][0]
         else:  # the toy has no augmentation: row j of the back-mapping is training frame j
-            step2 = np.median(np.sum(np.diff(train_V, axis=0) ** 2, axis=1))
+            steps = [_reference_d2(train_V, train_V[i:i + 1], train_V[i + 1:i + 2], dims)[0, 0]
+                     for i in range(len(train_V) - 1)]
+            step2 = np.median(steps)
             a = -(d2 - d2.min()) / max(PARAMS.neighbour_temperature * d2.min(),
                                        PARAMS.neighbour_floor * step2)
             x_psi = np.exp(a - a.max()) @ X / np.sum(np.exp(a - a.max()))

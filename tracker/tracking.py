@@ -138,7 +138,8 @@ class TrackingParams:
         :mod:`tracker.volume_model`).
     pose_estimate : {"particles", "mean"}
         ``"particles"`` (default): the weighted mean over the particles of each particle's
-        regressed pose latent (the posterior mean of the pose); ``"mean"``: the pose regressed
+        regressed pose latent (the posterior mean of the pose; estimated from
+        ``pose_samples`` of them); ``"mean"``: the pose regressed
         from the weighted mean of the particles (the seed). Measured once on the demo's
         captures with ``"mean"`` against ``"particles"`` (same models, a script not shipped):
         salsa 19.3 -> 17.4 degrees mean RMS, chicken 12.5 -> 12.6; ``volpose bench`` compares
@@ -156,9 +157,9 @@ class TrackingParams:
         first ``neighbour_dims`` principal directions of the training descriptors (their mean
         ``m``); the two squared norms stay exact. None (default): the full descriptor. It is a
         speed knob that costs accuracy: on the same 8 captures 32 directions (95% of the
-        variance) made batch tracking about 10% faster and the error up to 1.4 degrees worse
-        (salsa petite 17.38 -> 18.76; the noisy capture 13.09 -> 13.61, behind the seed's
-        13.46), 64 directions 13.50 on the noisy capture.
+        variance) made batch tracking 8% faster (949 against 876 frames/s) and the error up
+        to 1.4 degrees worse (salsa petite 17.38 -> 18.76; the noisy capture 13.09 -> 13.61,
+        behind the seed's 13.46); 64 directions gave 13.50 on the noisy capture.
     """
 
     n_particles: int = 200
@@ -590,9 +591,10 @@ def _step_body(pf, pose_args, state, observation, valid, key, batch_axis=None):
     state, est = pf_mod._step(pf, state, observation, valid, key, batch_axis)
     q = pose_args.gp.X.shape[1]  # static: the pose GP's input dimension
     if pose_args.average:
-        # The pose of every particle, averaged with the particles' weights (resampled or not):
-        # E[pose], not pose(E[x]); when the cloud is spread over latent points of different
-        # poses, their mean is the better guess.
+        # The particles' poses averaged with their weights (resampled or not; over
+        # pose_samples of them drawn from the weights): E[pose], not pose(E[x]); when the
+        # cloud is spread over latent points of different poses, their mean is the better
+        # guess.
         angles = _pose_from_particles(pose_args, state.particles[:, :q], state.log_weights)
         return state, _frame(lambda x: angles, q, est)
     return state, _frame(lambda x: _pose_from_latent(pose_args, x), q, est)

@@ -373,8 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _single_threaded_kernels() -> None:
     """volpose's CPU settings (:func:`tracker.runtime.configure_cpu`: one thread per kernel,
-    synchronous dispatch), before any JAX computation; the user's ``XLA_FLAGS`` /
-    ``OPENBLAS_NUM_THREADS`` / ``VOLPOSE_ASYNC_DISPATCH`` win."""
+    synchronous dispatch, the compilation cache ``VOLPOSE_CACHE_DIR`` names if set), before
+    any JAX computation; the user's ``XLA_FLAGS`` / ``OPENBLAS_NUM_THREADS`` /
+    ``VOLPOSE_ASYNC_DISPATCH`` win."""
     from tracker.runtime import configure_cpu
 
     configure_cpu()
@@ -384,8 +385,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``volpose`` command; returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)  # --help exits here, before JAX is imported
-    _single_threaded_kernels()
     try:
+        _single_threaded_kernels()
         return int(args.run(args) or EXIT_OK)
     except (ValueError, OSError) as exc:
         # A user's mistake: one line naming the file and the fix, no traceback.

@@ -184,7 +184,7 @@ def test_reinit_when_the_person_comes_back_turned(global_random_seed):
     "pose error is 30-50% above per-frame back-mapping with its own 64-heading search (0.24-0.29 "
     "against 0.18-0.19 rad, seeds 0-4); with dynamics noise 0.1 and the pose of the mean latent "
     "it wins on 97 of seeds 0-99 (median ratio 0.87), not on all. On the bench's noisy capture "
-    "the filter wins: 13.09 against 14.46 degrees (volpose bench accuracy)"))
+    "the filter wins: 13.63 against 14.46 degrees (volpose bench accuracy)"))
 def test_filter_beats_per_frame_backmapping(global_random_seed):
     """Noisy volumes (a third of the points replaced by clutter in the body's box): the
     filter's pose error is below that of back-mapping each frame on its own (no dynamics),

@@ -124,10 +124,12 @@ def load_average() -> list[float]:
 
 def machine_info() -> dict[str, Any]:
     """Machine, device, thread and dispatch settings of this process (for every report):
-    :func:`tracker.runtime.settings`."""
+    :func:`tracker.runtime.settings`, plus the short keys the suites' tables print
+    (``cpu_count``, ``device``, ``jax``)."""
     from tracker.runtime import settings
 
-    return settings()
+    s = settings()
+    return {**s, "cpu_count": s["cores"], "device": s["jax_devices"][0], "jax": s["jax_version"]}
 
 
 def atomic_text(path: Path, text: str) -> Path:

@@ -40,17 +40,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks._context import machine_info
 from benchmarks._report import write_json
 
 TARGET_FPS = 100.0
-
-
-def _machine() -> dict:
-    """:func:`tracker.runtime.settings`, plus the short keys this report's table reads."""
-    from tracker.runtime import settings
-
-    s = settings()
-    return {**s, "cpu_count": s["cores"], "device": s["jax_devices"][0], "jax": s["jax_version"]}
 
 
 class InMemoryCapture:
@@ -145,7 +138,7 @@ def run(capture_dir: Path | None, model_path: Path | None, n_frames: int, width:
 
     headline = best["memory_pipelined"]["wall_fps"]
     return {
-        "machine": _machine(), "load_average_before": load_before,
+        "machine": machine_info(), "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
         "capture": {"path": str(capture_dir), "frames": cap.n_frames,
                     "cameras": len(cap.cameras),

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import sys
 import time
@@ -42,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks._context import machine_info
 from benchmarks._report import write_json
 
 N_LATENT = 6
@@ -196,21 +196,6 @@ def numpy_step(p, x, log_w, descriptor, heading_bin, rng):
 # --- timing ----------------------------------------------------------------------------------
 
 
-def _machine() -> dict:
-    import jax
-
-    return {
-        "cpu_count": os.cpu_count(),
-        "cores_available": len(os.sched_getaffinity(0)),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "device": str(jax.devices()[0]),
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "x64": bool(jax.config.jax_enable_x64),
-    }
-
-
 def run(n_particles: int = 200, n_frames: int = 300, n_sequences: int = 6,
         numpy_frames: int = 30, seed: int = 0) -> dict:
     import jax
@@ -295,7 +280,7 @@ def run(n_particles: int = 200, n_frames: int = 300, n_sequences: int = 6,
     batch_s = statistics.median(batch_times)
 
     return {
-        "machine": _machine(),
+        "machine": machine_info(),
         "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
         "model": {"n_particles": n_particles, "latent_dim": N_LATENT, "n_psi": N_PSI,

@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks._context import machine_info
 from benchmarks._report import write_json
 
 N_TRAIN = 350
@@ -184,14 +185,6 @@ def numpy_step(npm: dict, particles, log_w, heading, keys, n, rng) -> tuple:
 # ---------------------------------------------------------------------------------------------
 
 
-def _machine() -> dict:
-    """:func:`tracker.runtime.settings`, plus the short keys this report's table reads."""
-    from tracker.runtime import settings
-
-    s = settings()
-    return {**s, "cpu_count": s["cores"], "device": s["jax_devices"][0], "jax": s["jax_version"]}
-
-
 def _fit(seed: int, iters: int):
     from descriptor.cylindrical import DescriptorParams, describe
     from gpdm_jax.model import fit_model
@@ -329,7 +322,7 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
     batch_s = statistics.median(bt)
 
     return {
-        "machine": _machine(), "load_average_before": load_before,
+        "machine": machine_info(), "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
         "model": {"source": str(model_path) if model_path else f"fit_model(N={N_TRAIN}, "
                   f"D={dp.n_features}, d=6, max_iters={iters})", "fit_s": fit_s,
@@ -348,7 +341,8 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
                          "cpu_ms_per_frame": 1e3 * d_cpu, "frames": n_frames,
                          "median_heading_error_deg": float(np.median(d_err)),
                          "config": "volpose default: soft-neighbour back-mapping, front-back "
-                                   "windows + HMM, pose averaged over particles"},
+                                   "windows + HMM, pose averaged over 50 particles drawn "
+                                   "from the weights"},
         "numpy_loop": {"median_ms": numpy_ms, "fps": 1e3 / numpy_ms,
                        "cpu_ms_per_frame": 1e3 * cpu_np, "frames": numpy_frames},
         "speedup_step_vs_numpy": numpy_ms / step_ms,

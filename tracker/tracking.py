@@ -311,11 +311,8 @@ def make_params(model: Model, params: TrackingParams) -> dict:
     e0 = e0 if e0 > 0 else 1.0
     # One training step in descriptor space (within sequences): the neighbours' floor.
     real_V = train_V[:len(X)]
-    if keep.any():
-        v_steps = _neighbour_d2(real_V[:-1][keep], real_V[1:][keep], space, pairwise=False)
-    else:
-        v_steps = np.ones(1)
-    v_step2 = float(np.median(v_steps)) if v_steps.size else 1.0
+    v_step2 = (float(np.median(_neighbour_d2(real_V[:-1][keep], real_V[1:][keep], space,
+                                             pairwise=False))) if keep.any() else 1.0)
     f64 = partial(jnp.asarray, dtype=jnp.float64)
     f32 = partial(jnp.asarray, dtype=jnp.float32)
     train_V32 = f32(train_V)
@@ -350,7 +347,8 @@ def neighbour_space(train_V: np.ndarray, dims: int | None
                     ) -> tuple[np.ndarray, np.ndarray] | None:
     """The subspace of :attr:`TrackingParams.neighbour_dims`: the training descriptors' mean
     ``(D,)`` and their first ``dims`` principal directions ``(D, dims)`` (float64), or None
-    (full descriptor distances) when ``dims`` is None or not below ``D`` or the rank."""
+    (full descriptor distances) when ``dims`` is None or not below both ``D`` and the number of
+    training descriptors."""
     train_V = np.asarray(train_V, np.float64)
     if dims is None or dims >= min(train_V.shape):
         return None
@@ -758,13 +756,12 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
     # Frames per second of the loop itself, first frame (compile) apart: what a live studio
     # gets, with the stages overlapping when pipelined.
     n_warm = cap.n_frames - 1
-    timings["wall_s"] = float(wall[-1] - wall[0]) if n_warm > 0 else 0.0
-    timings["wall_fps"] = float(n_warm / timings["wall_s"]) if n_warm > 0 and \
-        timings["wall_s"] > 0 else 0.0
+    wall_s = float(wall[-1] - wall[0]) if n_warm > 0 else 0.0
+    timings["wall_s"] = wall_s
+    timings["wall_fps"] = n_warm / wall_s if wall_s > 0 else 0.0
     # Every thread of the process (decoding, carving, tracking): the machine is shared, and
     # this says what a frame costs whatever else runs.
-    timings["cpu_ms_per_frame"] = float(1e3 * (cpu[-1] - cpu[0]) / n_warm) if n_warm > 0 \
-        else 0.0
+    timings["cpu_ms_per_frame"] = 1e3 * (cpu[-1] - cpu[0]) / n_warm if n_warm > 0 else 0.0
     return TrackResult(estimates=estimates, timings=timings,
                        reinitialised=np.asarray(stacked.reinitialised, bool))
 
@@ -818,7 +815,9 @@ def _carved_frames(cap, carve_one, *, threaded: bool):
                 grid = carve_one(sil)
                 yield grid, t1 - t0, time.perf_counter() - t1
         finally:
-            it.close()
+            close = getattr(it, "close", None)  # a generator; a plain iterator has none
+            if close is not None:
+                close()
 
     if not threaded:
         yield from frames()

@@ -110,3 +110,24 @@ def test_a_carving_error_reaches_the_caller(scene, pipeline):
                       progress=False, pipeline=pipeline)
     alive = [t for t in threading.enumerate() if t.ident not in before]
     assert not [t for t in alive if t.name == "volpose-carve"]
+
+
+class ListCapture:
+    """A source whose ``iter_frames`` returns a plain iterator (no ``close``), as the
+    docstring of track_capture allows."""
+
+    def __init__(self, cameras, frames) -> None:
+        self.cameras, self.frames, self.n_frames = tuple(cameras), frames, len(frames)
+
+    def iter_frames(self):
+        return iter(list(enumerate(self.frames)))
+
+
+@pytest.mark.parametrize("pipeline", [False, True])
+def test_a_plain_iterator_source(scene, pipeline):
+    cams, frames, tracker = scene
+    got = track_capture(tracker, ListCapture(cams, frames), seed=3, box=BOX, progress=False,
+                        pipeline=pipeline)
+    want = track_capture(tracker, MemoryCapture(cams, frames), seed=3, box=BOX, progress=False,
+                         pipeline=pipeline)
+    np.testing.assert_array_equal(got.estimates.angles, want.estimates.angles)

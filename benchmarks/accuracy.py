@@ -9,6 +9,9 @@ train the seed's model (5 x 16 x 2 descriptor, 6-D latent, no augmentation bodie
 volpose's (:func:`tracker.training.train`'s defaults; one model when they are the seed's),
 describe the test captures once, run the five
 methods of :mod:`benchmarks.methods` and the mean-pose baseline, score every test subject.
+The two trackers run ``settings.tracker_runs`` times with different random keys (the
+per-frame methods are deterministic); a tracker's errors are the means over its runs, and its
+rows keep each run's RMS and their spread.
 """
 
 from __future__ import annotations
@@ -118,39 +121,84 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
             "settings": {},
         }
         protocols.append(protocol)
+        timed = {}
         for method in _EXECUTION_ORDER:
             t0 = time.perf_counter()
-            if method == "seed":
-                run = M.run_tracker("seed", seed_model, M.seed_params(), seed_tests,
-                                    seed=ctx.seed)
-                run_model, run_tests = seed_model, seed_tests
-            elif method == "volpose":
-                run = M.run_tracker("volpose", vp_model, M.TrackingParams(), vp_tests,
-                                    seed=ctx.seed)
-                run_model, run_tests = vp_model, vp_tests
+            runs = 1
+            if method in M.TRACKERS:
+                run_model, run_tests, params = ((seed_model, seed_tests, M.seed_params())
+                                                if method == "seed" else
+                                                (vp_model, vp_tests, M.TrackingParams()))
+                run = M.run_tracker(method, run_model, params, run_tests, seed=ctx.seed)
+                runs = settings.tracker_runs
+                timed[method] = run
             else:
                 run = M.run_per_frame(method, vp_model, vp_tests, train_V=train_V,
                                       train_A=train_A, regression=regression,
                                       regression_s=regression_s)
                 run_model, run_tests = vp_model, vp_tests
-            evaluations = M.evaluate_run(run, run_model, run_tests)
+            scores = [[M.summary(e) for e in M.evaluate_run(run, run_model, run_tests)]]
+            for r in range(1, runs):  # the same tracker with other random keys
+                again = M.rerun_tracker(run, run_model, params, run_tests, seed=ctx.seed + r)
+                scores.append([M.summary(e) for e in M.evaluate_run(again, run_model,
+                                                                     run_tests)])
             ctx.stage(f"{p.name}: {method} ({run.fps:.0f} frames/s, compile "
-                      f"{run.compile_s:.1f} s), evaluate", t0)
+                      f"{run.compile_s:.1f} s), evaluate"
+                      + (f" ({runs} runs)" if runs > 1 else ""), t0)
             model_s = seed_train_s if method == "seed" else vp_train_s
             for k, c in enumerate(common):
-                rows.append({**c, "method": method, **M.summary(evaluations[k]),
+                rows.append({**c, "method": method, **_over_runs([s[k] for s in scores]),
                              "n_estimated": int(run.has_estimate[k].sum()),
                              "fps": float(run.fps), "compile_s": float(run.compile_s),
                              "method_train_s": float(run.train_s),
                              "model_train_s": float(model_s if method in M.TRACKERS
                                                     or method == "backmap" else 0.0)})
             protocol["settings"][method] = run.settings
+            if method == _EXECUTION_ORDER[-1] and len(timed) == len(M.TRACKERS):
+                t0 = time.perf_counter()
+                protocol["speed"] = _paired_speed(timed, [r for r in rows
+                                                          if r["protocol"] == p.name])
+                ctx.stage(f"{p.name}: seed and volpose timed in turn, "
+                          f"{INTERLEAVED_ROUNDS} rounds: volpose "
+                          f"{protocol['speed']['volpose_over_seed']:.2f}x the seed's "
+                          "frames/s", t0)
             if ctx.checkpoint is not None:  # a run that fails later keeps what it finished
                 ctx.checkpoint("accuracy", {"suite": "accuracy", "complete": False,
                                             "protocols": _clean(protocols),
                                             "rows": _clean(rows)})
     return {"suite": "accuracy", "complete": True, "protocols": _clean(protocols),
             "rows": _clean(rows)}
+
+
+#: Rounds of the trackers' interleaved timing (each round times each compiled scan once).
+INTERLEAVED_ROUNDS = 7
+
+
+def _paired_speed(timed: dict, rows: list[dict]) -> dict:
+    """Time the trackers' compiled scans in turn (:func:`benchmarks.methods.interleaved_times`)
+    and set their rows' frames/s to the median of those rounds (keeping the first figure as
+    ``fps_alone``); returns the protocol's speed record, with volpose's frames/s over the
+    seed's as the median of the round-by-round ratios."""
+    times = M.interleaved_times({m: r.timer for m, r in timed.items()}, INTERLEAVED_ROUNDS)
+    fps = {m: r.angles.shape[0] * r.angles.shape[1] / float(np.median(times[m]))
+           for m, r in timed.items()}
+    for r in rows:
+        if r["method"] in fps:
+            r["fps_alone"], r["fps"] = r["fps"], fps[r["method"]]
+    ratios = np.asarray(times["seed"]) / np.asarray(times["volpose"])
+    return {"rounds": INTERLEAVED_ROUNDS, "seconds": times, "fps": fps,
+            "volpose_over_seed": float(np.median(ratios)),
+            "volpose_over_seed_range": [float(ratios.min()), float(ratios.max())]}
+
+
+def _over_runs(scores: list[dict]) -> dict:
+    """One subject's metrics over tracker runs: the means, and with several runs each run's
+    RMS and their standard deviation."""
+    out = {k: float(np.mean([s[k] for s in scores])) for k in scores[0]}
+    if len(scores) > 1:
+        rms = [s["rms_deg"] for s in scores]
+        out.update(runs=len(scores), rms_deg_runs=rms, rms_deg_sd=float(np.std(rms)))
+    return out
 
 
 def _listed(kw: dict) -> dict:
@@ -189,6 +237,19 @@ def accuracy_tables(doc: dict[str, Any]) -> str:
             vals = [r["rms_deg"] for r in rows if r["protocol"] == name and r["method"] == m]
             cells.append(_fmt(float(np.mean(vals)), 2) if vals else "n/a")
         out.append(f"| {m} | " + " | ".join(cells) + " |")
+    speeds = [p.get("speed") for p in doc["protocols"]]
+    if any(speeds):
+        out.append("| volpose frames/s over seed's | " + " | ".join(
+            _fmt(sp and sp["volpose_over_seed"], 2) for sp in speeds) + " |")
+    runs = max((r.get("runs", 1) for r in rows), default=1)
+    if runs > 1:
+        out += ["", f"The trackers' errors are means over {runs} runs with different random "
+                "keys (± their standard deviation in the tables below); compile time is the "
+                "first run's."]
+    if any(speeds):
+        out += ["", "The trackers' frames/s come from timing their compiled programs in turn "
+                f"({INTERLEAVED_ROUNDS} rounds; medians); the speed ratio is the median of "
+                "the round-by-round ratios."]
     out.append("")
     for p in doc["protocols"]:
         noise = (f"noise `{p['noise']}`" if p.get("train_noise", p["noise"]) == p["noise"]
@@ -200,11 +261,19 @@ def accuracy_tables(doc: dict[str, Any]) -> str:
         prow = [r for r in rows if r["protocol"] == p["name"]]
         for m in TABLE_METHODS:
             for r in (r for r in prow if r["method"] == m):
-                out.append(f"| {m} | {r['subject']} ({r['clothing']}) | {_fmt(r['rms_deg'], 2)} "
+                rms = _fmt(r["rms_deg"], 2)
+                if r.get("runs", 1) > 1:
+                    rms += f" ± {r['rms_deg_sd']:.2f}"
+                out.append(f"| {m} | {r['subject']} ({r['clothing']}) | {rms} "
                            f"| {_fmt(r['geodesic_deg'], 2)} | {_fmt(r['mpjpe_mm'], 1)} "
                            f"| {_fmt(r['heading_deg'], 1)} | {_fmt(r['fps'], 0)} "
                            f"| {_fmt(r['compile_s'], 1)} |")
         out.append("")
+        if p.get("speed"):
+            sp = p["speed"]
+            lo, hi = sp["volpose_over_seed_range"]
+            out += [f"volpose's frames/s over the seed's, timed in turn: "
+                    f"{sp['volpose_over_seed']:.2f} (rounds {lo:.2f}-{hi:.2f}).", ""]
         models = []
         for label, key in (("seed", "seed_model"), ("volpose", "volpose_model")):
             m = p[key]

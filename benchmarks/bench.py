@@ -88,6 +88,11 @@ class BenchSettings:
         GPDM budget of the accuracy suite's models.
     label : str
         "full", "quick" or "custom".
+    tracker_runs : int
+        The accuracy suite runs each tracker this many times with different random keys
+        and reports the mean error over the runs with its spread (its frames/s come from the
+        first run's program, timed in turn with the other tracker's). One run of the noisy
+        capture moved by 0.5 degrees from key to key, as much as the methods differ there.
     """
 
     protocols: tuple
@@ -97,12 +102,15 @@ class BenchSettings:
     voxel: float
     max_iters: int
     label: str = "custom"
+    tracker_runs: int = 1
 
     def __post_init__(self) -> None:
         if not self.protocols:
             raise ValueError("BenchSettings: give at least one protocol")
         if self.width < 16 or self.height < 16 or self.voxel <= 0 or self.max_iters < 1:
             raise ValueError("BenchSettings: width/height >= 16, voxel > 0, max_iters >= 1")
+        if self.tracker_runs < 1:
+            raise ValueError(f"BenchSettings: tracker_runs must be >= 1, got {self.tracker_runs}")
 
     def to_json(self) -> dict:
         def dance(d) -> dict:
@@ -114,6 +122,7 @@ class BenchSettings:
         a = self.ablation
         return {"label": self.label, "width": self.width, "height": self.height,
                 "voxel": self.voxel, "max_iters": self.max_iters,
+                "tracker_runs": self.tracker_runs,
                 "protocols": [{"name": p.name, "noise": p.noise,
                                "train_noise": p.train_noise or p.noise,
                                "dance": dance(p.dance)} for p in self.protocols],
@@ -133,8 +142,8 @@ def full_settings() -> BenchSettings:
     """The full run: ``tracker.demo``'s two dances (350 training, 300 test frames, three test
     subjects each); chicken trained and tested in tight clothing (one test subject); the
     chicken model tested at the highest noise level (one test subject); images at half the
-    studio's size (512 x 384) and 2 cm voxels, GPDM budget 150; ablations on a 150-frame
-    chicken window and one test subject."""
+    studio's size (512 x 384) and 2 cm voxels, GPDM budget 150; each tracker run with 5
+    random keys; ablations on a 150-frame chicken window and one test subject."""
     from benchmarks.ablations import AblationSettings
     from benchmarks.accuracy import Protocol
     from tracker.demo import CHICKEN, SALSA
@@ -151,12 +160,13 @@ def full_settings() -> BenchSettings:
             particles=(25, 50, 100, 200, 800),
             bins=((3, 8, 1), (8, 16, 3)),
             latent_dims=(3, 9), max_iters=100, augment=0),
-        width=512, height=384, voxel=0.02, max_iters=150, label="full")
+        width=512, height=384, voxel=0.02, max_iters=150, label="full", tracker_runs=5)
 
 
 def quick_settings() -> BenchSettings:
     """A small run: chicken only, 60 training and 40 test frames (one subject), 320 x 240
-    images, 3.5 cm voxels, 30 GPDM evaluations, ablations of one alternative value each."""
+    images, 3.5 cm voxels, 30 GPDM evaluations, trackers run with 2 keys, ablations of one
+    alternative value each."""
     from benchmarks.ablations import AblationSettings
     from benchmarks.accuracy import Protocol
     from tracker.demo import CHICKEN
@@ -168,7 +178,7 @@ def quick_settings() -> BenchSettings:
         # (10, 8, 2) has the default's 160 features: the fits reuse their compiled programs.
         ablation=AblationSettings(dance=dance, particles=(50,), bins=((10, 8, 2),),
                                   latent_dims=(3,), max_iters=30, augment=0),
-        width=320, height=240, voxel=0.035, max_iters=30, label="quick")
+        width=320, height=240, voxel=0.035, max_iters=30, label="quick", tracker_runs=2)
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -54,6 +54,8 @@ __all__ = [
     "MethodRun",
     "seed_params",
     "run_tracker",
+    "rerun_tracker",
+    "interleaved_times",
     "fit_regression",
     "run_per_frame",
     "training_poses",
@@ -107,6 +109,9 @@ class MethodRun:
     train_s : float
         What the method itself had to fit (the model's training is reported apart).
     settings : dict
+    timer : callable or None
+        Trackers: runs the compiled scan once more and returns its seconds (for
+        :func:`interleaved_times`).
     """
 
     method: str
@@ -120,6 +125,7 @@ class MethodRun:
     run_s: float
     train_s: float
     settings: dict
+    timer: Any = None
 
 
 def _stack(tests) -> tuple[VolumeObservation, np.ndarray]:
@@ -189,18 +195,21 @@ def run_tracker(method: str, model, params: TrackingParams, tests, *, seed: int 
         for b in range(len(tests))]))
     init_s = time.perf_counter() - t0
     scan = getattr(tracking, "_tracker_run_batch", None)
-    # The median of TIMED_RUNS runs: one run of a second or so moved by 10-20% with the load
-    # of this shared machine, as much as the methods differ.
-    runs = []
-    for _ in range(TIMED_RUNS):
+    valid_j = jnp.asarray(valid)
+
+    def timer() -> float:
         t0 = time.perf_counter()
         if scan is not None:
-            jax.block_until_ready(scan(tracker.filter, tracker._pose_args, states, obs,
-                                       jnp.asarray(valid), keys))
-            runs.append(time.perf_counter() - t0)
-        else:  # the private program moved: time run_batch again, the beliefs' time taken off
-            jax.block_until_ready(tracker.run_batch(obs, valid, keys))
-            runs.append(max(time.perf_counter() - t0 - init_s, 1e-9))
+            jax.block_until_ready(scan(tracker.filter, tracker._pose_args, states, obs, valid_j,
+                                       keys))
+            return time.perf_counter() - t0
+        # The private program moved: time run_batch again, the beliefs' time taken off.
+        jax.block_until_ready(tracker.run_batch(obs, valid, keys))
+        return max(time.perf_counter() - t0 - init_s, 1e-9)
+
+    # The median of TIMED_RUNS runs: one run of a second or so moved by 10-20% with the load
+    # of this shared machine, as much as the methods differ.
+    runs = [timer() for _ in range(TIMED_RUNS)]
     scan_s = float(np.median(runs))
     compile_s = max(first_s - init_s - runs[0], 0.0)
     est = jax.device_get(est)
@@ -214,7 +223,39 @@ def run_tracker(method: str, model, params: TrackingParams, tests, *, seed: int 
         has_estimate=np.asarray(est.has_estimate, bool),
         confidence=np.asarray(est.confidence, np.float64),
         latent=np.asarray(est.latent, np.float64), fps=frames / scan_s,
-        compile_s=compile_s, run_s=scan_s, train_s=0.0, settings=settings)
+        compile_s=compile_s, run_s=scan_s, train_s=0.0, settings=settings, timer=timer)
+
+
+def interleaved_times(timers: dict[str, Any], rounds: int) -> dict[str, list[float]]:
+    """Seconds of each timer over ``rounds`` rounds, the timers taking turns in every round
+    (and the order reversed every other round), so that a change in the machine's load falls
+    on all of them alike: their ratios round by round are what to compare.
+    """
+    names = list(timers)
+    out: dict[str, list[float]] = {n: [] for n in names}
+    for r in range(rounds):
+        for n in (names if r % 2 == 0 else names[::-1]):
+            out[n].append(float(timers[n]()))
+    return out
+
+
+def rerun_tracker(run: MethodRun, model, params: TrackingParams, tests, *, seed: int
+                  ) -> MethodRun:
+    """``run``'s tracker again with the random keys of ``seed``: new estimates, ``run``'s timing.
+
+    The same shapes and settings reuse the program that ``run`` compiled; nothing is timed.
+    """
+    from dataclasses import replace
+
+    tracker = VolumeTracker(model, params)
+    obs, valid = _stack(tests)
+    keys = jnp.stack([jax.random.fold_in(jax.random.key(seed), b) for b in range(len(tests))])
+    _, est = jax.device_get(tracker.run_batch(obs, valid, keys))
+    return replace(run, angles=np.asarray(est.angles, np.float64),
+                   heading=np.asarray(est.heading, np.float64),
+                   has_estimate=np.asarray(est.has_estimate, bool),
+                   confidence=np.asarray(est.confidence, np.float64),
+                   latent=np.asarray(est.latent, np.float64))
 
 
 def _params_dict(params: TrackingParams) -> dict:

@@ -32,8 +32,28 @@ def test_quick_bench_runs_every_method_and_writes_reports(quick_run) -> None:
                 assert r[metric] is not None and r[metric] >= 0
     for key in ("jax_backend", "jax_devices", "xla_flags", "cores", "load_average_start"):
         assert key in acc["machine"]
+    # The trackers ran twice (quick settings: two random keys): the row is the runs' mean.
+    for r in rows:
+        if r["method"] in ("seed", "volpose"):
+            assert r["runs"] == 2 and len(r["rms_deg_runs"]) == 2
+            assert r["rms_deg"] == pytest.approx(np.mean(r["rms_deg_runs"]))
+            assert r["rms_deg_sd"] == pytest.approx(np.std(r["rms_deg_runs"]))
+        else:
+            assert "runs" not in r
+    # ... and were timed in turn: frames/s from the medians of the interleaved rounds.
+    for proto in acc["protocols"]:
+        sp = proto["speed"]
+        assert sp["rounds"] == len(sp["seconds"]["seed"]) == len(sp["seconds"]["volpose"]) > 1
+        ratios = np.asarray(sp["seconds"]["seed"]) / np.asarray(sp["seconds"]["volpose"])
+        assert sp["volpose_over_seed"] == pytest.approx(np.median(ratios))
+        for r in rows:
+            if r["protocol"] == proto["name"] and r["method"] in ("seed", "volpose"):
+                frames = r["n_frames"]  # one test subject per quick protocol
+                assert r["fps"] == pytest.approx(frames / np.median(sp["seconds"][r["method"]]))
+                assert r["fps_alone"] > 0
     text = (out / "accuracy.md").read_text()
     assert all(f"| {m} |" in text for m in METHODS)
+    assert "| volpose frames/s over seed's |" in text
     abl = json.loads((out / "ablations.json").read_text())
     assert len(abl["particles"]) >= 2 and len(abl["descriptor"]) >= 2 and len(abl["latent"]) >= 2
     for name in ("particles", "descriptor", "latent"):
@@ -51,6 +71,32 @@ def test_quick_bench_volpose_beats_the_mean_pose(quick_run) -> None:
     for subject in {r["subject"] for r in rows}:
         by = {r["method"]: r for r in rows if r["subject"] == subject}
         assert by["volpose"]["rms_deg"] < by["mean pose"]["rms_deg"]
+
+
+def test_interleaved_times_take_turns() -> None:
+    from benchmarks.methods import interleaved_times
+
+    calls = []
+
+    def timer(name, seconds):
+        def run():
+            calls.append(name)
+            return seconds
+        return run
+
+    times = interleaved_times({"a": timer("a", 1.0), "b": timer("b", 2.0)}, rounds=3)
+    assert calls == ["a", "b", "b", "a", "a", "b"]
+    assert times == {"a": [1.0] * 3, "b": [2.0] * 3}
+
+
+def test_over_runs_by_hand() -> None:
+    from benchmarks.accuracy import _over_runs
+
+    one = {"rms_deg": 10.0, "heading_deg": 4.0}
+    assert _over_runs([one]) == one
+    two = _over_runs([one, {"rms_deg": 12.0, "heading_deg": 8.0}])
+    assert two == {"rms_deg": 11.0, "heading_deg": 6.0, "runs": 2, "rms_deg_runs": [10.0, 12.0],
+                   "rms_deg_sd": 1.0}
 
 
 @pytest.mark.slow

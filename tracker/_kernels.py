@@ -10,6 +10,7 @@ of the weights.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import partial
 
@@ -34,6 +35,7 @@ __all__ = [
     "VarianceGP",
     "variance_gp",
     "gp_variance",
+    "standard_normal",
 ]
 
 
@@ -188,37 +190,90 @@ SCHEMES = {
 # --- GP means for the tracking step ----------------------------------------------------------
 
 
-@partial(jax.tree_util.register_dataclass, data_fields=["params", "X", "alpha", "y_mean"],
+@partial(jax.tree_util.register_dataclass,
+         data_fields=["X_scaled", "log_scale", "rbf_scale", "linear_weights", "alpha", "y_mean"],
          meta_fields=["kernel"])
 @dataclass(frozen=True)
 class MeanGP:
     """What a GP's predictive mean needs, in the tracker's working precision (a pytree).
 
     Learning stays in float64 (:mod:`gpdm_jax`); per frame the tracker only needs means, ``k(x,
-    X) @ alpha + y_mean``, whose float32 error (~1e-7 relative) is far below the particle
-    noise, at half the memory traffic of float64.
+    X) @ alpha + y_mean``, whose float32 error (~1e-6 relative) is far below the particle
+    noise, at half the memory traffic of float64. The kernel's constants are folded into the
+    training points once (:func:`mean_gp`), so that a mean is three small matrix products and
+    one exponential per pair, with no ``(m, n)`` distance matrix (the dynamics' mean of 200
+    particles over 349 training points: 140 against 168 us as one jitted call; with the
+    normal draws below, the seed-shaped step went from 1.32 to 1.20 ms and volpose's default
+    from 1.27 to 1.25 ms, interleaved repetitions at load 1.4)::
+
+        s2 exp(-|x - X_j|^2 / (2 ell^2)) = exp(b_j + x.(X_j / ell^2) - |x|^2 / (2 ell^2)),
+        b_j = log s2 - |X_j|^2 / (2 ell^2);    linear part: x @ (s2_lin X^T alpha).
+
+    Attributes
+    ----------
+    kernel : tuple of str
+        The parts (``"rbf"``, ``"linear"``, ``"white"``; white adds nothing off the training
+        points).
+    X_scaled : (n, q)
+        ``X / ell^2`` (zeros without an RBF part).
+    log_scale : (n,)
+        ``b_j``.
+    rbf_scale : ()
+        ``1 / (2 ell^2)``.
+    linear_weights : (q, p)
+        ``s2_lin X^T alpha`` (zeros without a linear part).
+    alpha : (n, p)
+    y_mean : (p,)
     """
 
     kernel: tuple[str, ...]
-    params: dict
-    X: jax.Array
+    X_scaled: jax.Array
+    log_scale: jax.Array
+    rbf_scale: jax.Array
+    linear_weights: jax.Array
     alpha: jax.Array
     y_mean: jax.Array
 
 
 def mean_gp(posterior, dtype=jnp.float32) -> MeanGP:
-    """A :class:`MeanGP` from a :class:`gpdm_jax.gp.GPPosterior`, cast to ``dtype``."""
+    """A :class:`MeanGP` from a :class:`gpdm_jax.gp.GPPosterior`: constants folded in float64,
+    then cast to ``dtype``."""
+    import numpy as np
+
+    kernel = tuple(posterior.kernel)
+    unknown = set(kernel) - {"rbf", "linear", "white"}
+    if unknown:
+        raise ValueError(f"the tracker's GP means support rbf, linear and white kernel parts, "
+                         f"got {sorted(unknown)}")
+    X = np.asarray(posterior.X, np.float64)
+    alpha = np.asarray(posterior.alpha, np.float64)
+    p = {k: {n: float(v) for n, v in d.items()} for k, d in posterior.params.items()}
+    X_scaled = np.zeros_like(X)
+    log_scale = np.zeros(len(X))
+    rbf_scale = 0.0
+    if "rbf" in kernel:
+        inv_ell2 = math.exp(-2.0 * p["rbf"]["log_lengthscale"])
+        X_scaled = X * inv_ell2
+        rbf_scale = 0.5 * inv_ell2
+        log_scale = p["rbf"]["log_variance"] - rbf_scale * np.sum(X * X, axis=1)
+    linear_weights = np.zeros((X.shape[1], alpha.shape[1]))
+    if "linear" in kernel:
+        linear_weights = math.exp(p["linear"]["log_variance"]) * (X.T @ alpha)
     cast = partial(jnp.asarray, dtype=dtype)
-    return MeanGP(tuple(posterior.kernel), jax.tree.map(cast, posterior.params),
-                  cast(posterior.X), cast(posterior.alpha), cast(posterior.y_mean))
+    return MeanGP(kernel, cast(X_scaled), cast(log_scale), cast(rbf_scale),
+                  cast(linear_weights), cast(alpha), cast(np.asarray(posterior.y_mean)))
 
 
 def gp_mean(gp: MeanGP, Xnew: jax.Array) -> jax.Array:
-    """Predictive mean ``(m, p)`` at ``Xnew (m, q)`` (computed in ``gp.X``'s dtype)."""
-    from gpdm_jax.kernels import kernel_matrix
-
-    Xnew = Xnew.astype(gp.X.dtype)
-    return kernel_matrix(gp.kernel, gp.params, Xnew, gp.X) @ gp.alpha + gp.y_mean
+    """Predictive mean ``(m, p)`` at ``Xnew (m, q)`` (computed in ``gp.alpha``'s dtype)."""
+    Xnew = Xnew.astype(gp.alpha.dtype)
+    out = Xnew @ gp.linear_weights + gp.y_mean
+    if "rbf" in gp.kernel:
+        # Bounded by log s2 like the kernel itself (|x - X_j|^2 >= 0), against rounding.
+        arg = (Xnew @ gp.X_scaled.T + gp.log_scale[None, :]
+               - gp.rbf_scale * jnp.sum(Xnew * Xnew, axis=1)[:, None])
+        out = out + jnp.exp(arg) @ gp.alpha
+    return out
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=["params", "X", "K_inv"],
@@ -260,3 +315,28 @@ def gp_variance(gp: VarianceGP, Xnew: jax.Array) -> jax.Array:
     signal = tuple(p for p in gp.kernel if p != "white")
     prior = kernel_diag(signal, gp.params, Xnew) if signal else jnp.zeros(Xnew.shape[0])
     return jnp.maximum(prior - jnp.sum((Ks @ gp.K_inv) * Ks, axis=1), 0.0)
+
+
+# --- random draws -------------------------------------------------------------------------------
+
+
+@partial(jax.jit, static_argnums=(1, 2))
+def standard_normal(key, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Array:
+    """Standard normal draws ``shape`` by the Box-Muller transform of one block of random bits.
+
+    ``jax.random.normal`` maps uniforms through ``erf_inv``; on XLA:CPU that took 66 us for the
+    tracker's 200 x 6 propagation noise against 26 us here (one jitted call each, medians of
+    interleaved repetitions, one XLA thread, a 2-core machine at load 0.9). Uniforms have 24
+    bits: ``u1`` in ``(0, 1]``, so the radius is finite and at most ``sqrt(48 ln 2) = 5.8`` (a
+    tail of probability 1e-7 is cut), ``u2`` in ``[0, 1)``.
+    """
+    size = math.prod(shape)
+    half = (size + 1) // 2
+    bits = jax.random.bits(key, (2, half), jnp.uint32)
+    step = jnp.asarray(2.0**-24, dtype)
+    u1 = ((bits[0] >> 8).astype(dtype) + 1) * step
+    u2 = (bits[1] >> 8).astype(dtype) * step
+    radius = jnp.sqrt(-2.0 * jnp.log(u1))
+    turn = jnp.asarray(2.0 * math.pi, dtype) * u2
+    z = jnp.concatenate([radius * jnp.cos(turn), radius * jnp.sin(turn)])
+    return z[:size].reshape(shape)

@@ -96,12 +96,15 @@ class TrainingData:
 
 def training_data(capture, *, voxel: float = 0.02, bins: tuple[int, int, int] = (5, 16, 2),
                   max_missing: int = 0, box=None, augment: int = 0, augment_seed: int = 0,
-                  augment_stride: int = 1, progress: bool = True) -> TrainingData:
+                  augment_stride: int = DEFAULT_AUGMENT_STRIDE,
+                  progress: bool = True) -> TrainingData:
     """Carve, describe and align every frame of one capture with ground truth.
 
     ``augment`` bodies (:func:`studio.augment.random_bodies` seeded by ``augment_seed``) dance
     the ground truth again through the capture's cameras, every ``augment_stride``-th frame
-    (see the module docstring; the other frames' augmented rows are marked not valid).
+    (see the module docstring; the other frames' augmented rows are marked not valid). The stride's
+    default is :func:`train`'s, so that asking for augmentation here gives the rows that
+    ``volpose train`` would learn from.
     """
     from tqdm import tqdm
 

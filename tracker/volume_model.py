@@ -79,7 +79,7 @@ import jax
 import jax.numpy as jnp
 
 from descriptor import _kernels as dk
-from tracker._kernels import gp_mean, gp_variance
+from tracker._kernels import gp_mean, gp_variance, standard_normal
 
 __all__ = ["VolumeObservation", "GPDMVolumeModel", "PAD_KEY", "HEADING_TERMS",
            "HEADING_SEARCHES", "BACK_MAPPINGS"]
@@ -229,11 +229,11 @@ class GPDMVolumeModel:
         k_x, k_psi = jax.random.split(key)
         x = particles[:, :-1] if self.per_particle else particles
         mean = gp_mean(params["dyn32"], x).astype(particles.dtype)
-        x = mean + params["dyn_sigma"].astype(particles.dtype) * jax.random.normal(
+        x = mean + params["dyn_sigma"].astype(particles.dtype) * standard_normal(
             k_x, x.shape, particles.dtype)
         if not self.per_particle:
             return x
-        psi = particles[:, -1] + params["psi_sigma"].astype(particles.dtype) * jax.random.normal(
+        psi = particles[:, -1] + params["psi_sigma"].astype(particles.dtype) * standard_normal(
             k_psi, particles[:, -1].shape, particles.dtype)
         return jnp.concatenate([x, _wrap(psi)[:, None]], axis=1)
 
@@ -337,7 +337,7 @@ class GPDMVolumeModel:
             cells = jnp.full((n,), best)
             jitter = jnp.zeros((n,), aux["heading"].dtype)
         centre = x_psi[cells].astype(aux["backmap"].dtype)
-        noise = jax.random.normal(k_x, centre.shape, centre.dtype)
+        noise = standard_normal(k_x, centre.shape, centre.dtype)
         particles = centre + params["reinit_sigma"].astype(centre.dtype) * noise
         if self.per_particle:
             particles = jnp.concatenate(

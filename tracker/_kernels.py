@@ -198,13 +198,14 @@ class MeanGP:
     """What a GP's predictive mean needs, in the tracker's working precision (a pytree).
 
     Learning stays in float64 (:mod:`gpdm_jax`); per frame the tracker only needs means, ``k(x,
-    X) @ alpha + y_mean``, whose float32 error (~1e-6 relative) is far below the particle
-    noise, at half the memory traffic of float64. The kernel's constants are folded into the
-    training points once (:func:`mean_gp`), so that a mean is three small matrix products and
-    one exponential per pair, with no ``(m, n)`` distance matrix (the dynamics' mean of 200
-    particles over 349 training points: 140 against 168 us as one jitted call; with the
-    normal draws below, the seed-shaped step went from 1.32 to 1.20 ms and volpose's default
-    from 1.27 to 1.25 ms, interleaved repetitions at load 1.4)::
+    X) @ alpha + y_mean``, whose float32 error (at most 2e-5 of the largest output on the
+    bench's dynamics and 3e-6 on its pose GP, against float64 predictions) is far below the
+    particle noise, at half the memory traffic of float64. The kernel's constants are folded
+    into the training points once (:func:`mean_gp`), so that a mean is three small matrix
+    products and one exponential per pair, with no ``(m, n)`` distance matrix. The dynamics'
+    mean of 200 particles over 349 training points took 140 against 168 us as one jitted call;
+    with the normal draws below, the seed-shaped step went from 1.32 to 1.20 ms and volpose's
+    default from 1.27 to 1.25 ms (interleaved repetitions at load 1.4)::
 
         s2 exp(-|x - X_j|^2 / (2 ell^2)) = exp(b_j + x.(X_j / ell^2) - |x|^2 / (2 ell^2)),
         b_j = log s2 - |X_j|^2 / (2 ell^2);    linear part: x @ (s2_lin X^T alpha).
@@ -269,7 +270,7 @@ def gp_mean(gp: MeanGP, Xnew: jax.Array) -> jax.Array:
     Xnew = Xnew.astype(gp.alpha.dtype)
     out = Xnew @ gp.linear_weights + gp.y_mean
     if "rbf" in gp.kernel:
-        # Bounded by log s2 like the kernel itself (|x - X_j|^2 >= 0), against rounding.
+        # The exponent rounds to ~1e-7 of |x|^2 / (2 ell^2): harmless next to the particle noise.
         arg = (Xnew @ gp.X_scaled.T + gp.log_scale[None, :]
                - gp.rbf_scale * jnp.sum(Xnew * Xnew, axis=1)[:, None])
         out = out + jnp.exp(arg) @ gp.alpha

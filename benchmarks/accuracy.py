@@ -139,7 +139,7 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
                 run_model, run_tests = vp_model, vp_tests
             scores = [[M.summary(e) for e in M.evaluate_run(run, run_model, run_tests)]]
             for r in range(1, runs):  # the same tracker with other random keys
-                again = M.rerun_tracker(run, run_model, params, run_tests, seed=ctx.seed + r)
+                again = M.rerun_tracker(run, run_tests, seed=ctx.seed + r)
                 scores.append([M.summary(e) for e in M.evaluate_run(again, run_model,
                                                                      run_tests)])
             ctx.stage(f"{p.name}: {method} ({run.fps:.0f} frames/s, compile "

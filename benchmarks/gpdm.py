@@ -158,8 +158,7 @@ def _thread_probe(n: int, D: int, d: int, repeats: int) -> dict:
     # The same value and gradient by plain autodiff through the terms (the objective's
     # written-out gradient rule replaces this); timed interleaved with it.
     vg_auto = jax.jit(jax.value_and_grad(
-        lambda *a: sum(v for k, v in _objective.gpdm_terms(*a).items() if k != "w"),
-        argnums=(0, 1, 2, 3)))
+        lambda *a: _objective._total(_objective.gpdm_terms(*a)), argnums=(0, 1, 2, 3)))
     jax.block_until_ready(vg_auto(jnp.asarray(X), obs, dyn, None, *args))
     A = rng.standard_normal((n, n))
     K = jnp.asarray(A @ A.T / n + np.eye(n))

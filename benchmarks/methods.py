@@ -112,6 +112,8 @@ class MethodRun:
     timer : callable or None
         Trackers: runs the compiled scan once more and returns its seconds (for
         :func:`interleaved_times`).
+    tracker : VolumeTracker or None
+        Trackers: the tracker that ran (:func:`rerun_tracker` runs it with other keys).
     """
 
     method: str
@@ -126,6 +128,7 @@ class MethodRun:
     train_s: float
     settings: dict
     timer: Any = None
+    tracker: Any = None
 
 
 def _stack(tests) -> tuple[VolumeObservation, np.ndarray]:
@@ -181,7 +184,7 @@ def run_tracker(method: str, model, params: TrackingParams, tests, *, seed: int 
 
     tracker = VolumeTracker(model, params)
     obs, valid = _stack(tests)
-    keys = jnp.stack([jax.random.fold_in(jax.random.key(seed), b) for b in range(len(tests))])
+    keys = _sequence_keys(seed, len(tests))
     # The estimates come from run_batch (compiles, draws each sequence's first belief with
     # `initial_state`, scans). The time of the compiled scan alone is then taken from the
     # same compiled program run_batch calls (warm now), with the beliefs drawn again and timed
@@ -212,18 +215,28 @@ def run_tracker(method: str, model, params: TrackingParams, tests, *, seed: int 
     runs = [timer() for _ in range(TIMED_RUNS)]
     scan_s = float(np.median(runs))
     compile_s = max(first_s - init_s - runs[0], 0.0)
-    est = jax.device_get(est)
     frames = valid.size
     settings = _params_dict(params)
     settings.update(init_s=init_s, fps_with_init=frames / (scan_s + init_s),
                     run_s_each=[round(r, 4) for r in runs])
-    return MethodRun(
-        method=method, angles=np.asarray(est.angles, np.float64),
-        heading=np.asarray(est.heading, np.float64),
-        has_estimate=np.asarray(est.has_estimate, bool),
-        confidence=np.asarray(est.confidence, np.float64),
-        latent=np.asarray(est.latent, np.float64), fps=frames / scan_s,
-        compile_s=compile_s, run_s=scan_s, train_s=0.0, settings=settings, timer=timer)
+    return MethodRun(method=method, **_estimate_arrays(est), fps=frames / scan_s,
+                     compile_s=compile_s, run_s=scan_s, train_s=0.0, settings=settings,
+                     timer=timer, tracker=tracker)
+
+
+def _sequence_keys(seed: int, n: int) -> jax.Array:
+    """One random key per test sequence, all derived from ``seed``."""
+    return jnp.stack([jax.random.fold_in(jax.random.key(seed), b) for b in range(n)])
+
+
+def _estimate_arrays(est) -> dict[str, np.ndarray]:
+    """A batch's :class:`tracker.tracking.FrameEstimate` as the numpy fields of a MethodRun."""
+    est = jax.device_get(est)
+    return {"angles": np.asarray(est.angles, np.float64),
+            "heading": np.asarray(est.heading, np.float64),
+            "has_estimate": np.asarray(est.has_estimate, bool),
+            "confidence": np.asarray(est.confidence, np.float64),
+            "latent": np.asarray(est.latent, np.float64)}
 
 
 def interleaved_times(timers: dict[str, Any], rounds: int) -> dict[str, list[float]]:
@@ -239,23 +252,16 @@ def interleaved_times(timers: dict[str, Any], rounds: int) -> dict[str, list[flo
     return out
 
 
-def rerun_tracker(run: MethodRun, model, params: TrackingParams, tests, *, seed: int
-                  ) -> MethodRun:
-    """``run``'s tracker again with the random keys of ``seed``: new estimates, ``run``'s timing.
-
-    The same shapes and settings reuse the program that ``run`` compiled; nothing is timed.
+def rerun_tracker(run: MethodRun, tests, *, seed: int) -> MethodRun:
+    """``run``'s tracker (:attr:`MethodRun.tracker`) again on the same ``tests`` with the random
+    keys of ``seed``: new estimates, ``run``'s timing. It reuses the compiled program;
+    nothing is timed.
     """
     from dataclasses import replace
 
-    tracker = VolumeTracker(model, params)
     obs, valid = _stack(tests)
-    keys = jnp.stack([jax.random.fold_in(jax.random.key(seed), b) for b in range(len(tests))])
-    _, est = jax.device_get(tracker.run_batch(obs, valid, keys))
-    return replace(run, angles=np.asarray(est.angles, np.float64),
-                   heading=np.asarray(est.heading, np.float64),
-                   has_estimate=np.asarray(est.has_estimate, bool),
-                   confidence=np.asarray(est.confidence, np.float64),
-                   latent=np.asarray(est.latent, np.float64))
+    _, est = run.tracker.run_batch(obs, valid, _sequence_keys(seed, len(tests)))
+    return replace(run, **_estimate_arrays(est))
 
 
 def _params_dict(params: TrackingParams) -> dict:

@@ -43,13 +43,15 @@ import numpy as np
 
 from benchmarks._context import machine_info
 from benchmarks._report import write_json
+from tracker.runtime import DEFAULT_XLA_FLAGS
 
 N_LATENT = 6
 DESCRIPTOR_SHAPE = (5, 16, 2)  # (nz, na, nr): the azimuth axis is axis 1
 N_FEATURES = int(np.prod(DESCRIPTOR_SHAPE))
 N_PSI = DESCRIPTOR_SHAPE[1]
 N_INDUCING = 350
-SINGLE_THREAD_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+# volpose's CPU flags (tracker/runtime.py), read by XLA when JAX starts.
+SINGLE_THREAD_FLAGS = f"{DEFAULT_XLA_FLAGS} intra_op_parallelism_threads=1"
 
 
 # --- the toy model's arrays (numpy, float32) -------------------------------------------------

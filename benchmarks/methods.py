@@ -80,10 +80,11 @@ SEED_AUGMENT = 0
 def seed_params() -> TrackingParams:
     """The seed's tracker: eq. (4) with the GPDM observation variance, the back-mapping GP, 200
     particles, 16 azimuth candidates in a window around the previous heading, the weighted
-    mean. The widths and noise levels the seed does not give are volpose's defaults."""
+    mean, exact GP means. The widths and noise levels the seed does not give are volpose's
+    defaults."""
     return TrackingParams(n_particles=200, n_psi=16, heading_search="window",
                           heading_term="variance", front_back=False, back_mapping="gp",
-                          pose_estimate="mean")
+                          pose_estimate="mean", gp_tolerance=None)
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -41,9 +41,11 @@ import numpy as np
 
 from benchmarks._context import machine_info
 from benchmarks._report import write_json
+from tracker.runtime import DEFAULT_XLA_FLAGS
 
 N_TRAIN = 350
-SINGLE_THREAD_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+# volpose's CPU flags (tracker/runtime.py), read by XLA when JAX starts.
+SINGLE_THREAD_FLAGS = f"{DEFAULT_XLA_FLAGS} intra_op_parallelism_threads=1"
 PERIOD = 70.0
 
 
@@ -225,11 +227,12 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         if save_model is not None:
             model.save(save_model)
     # volpose's default configuration, and the seed-shaped one (one window around the previous
-    # heading, the back-mapping GP, the pose of the weighted mean latent): the computation the
-    # numpy loop repeats.
+    # heading, the back-mapping GP, the pose of the weighted mean latent, exact GP means): the
+    # computation the numpy loop repeats.
     tp_default = TrackingParams(n_particles=n_particles, n_psi=n_psi)
     tp = TrackingParams(n_particles=n_particles, n_psi=n_psi, heading_search="window",
-                        front_back=False, back_mapping="gp", pose_estimate="mean")
+                        front_back=False, back_mapping="gp", pose_estimate="mean",
+                        gp_tolerance=None)
     default_tracker = VolumeTracker(model, tp_default)
     tracker = VolumeTracker(model, tp)
     dp = descriptor_params_of(model)

@@ -31,6 +31,7 @@ __all__ = [
     "SCHEMES",
     "MeanGP",
     "mean_gp",
+    "farthest_points",
     "gp_mean",
     "VarianceGP",
     "variance_gp",
@@ -215,15 +216,18 @@ class MeanGP:
     kernel : tuple of str
         The parts (``"rbf"``, ``"linear"``, ``"white"``; white adds nothing off the training
         points).
-    X_scaled : (n, q)
-        ``X / ell^2`` (zeros without an RBF part).
-    log_scale : (n,)
+    X_scaled : (m, q)
+        ``X / ell^2`` over the ``m`` points the RBF part is evaluated through (all ``n``
+        training points, or a subset: ``points`` of :func:`mean_gp`; zeros without an RBF
+        part).
+    log_scale : (m,)
         ``b_j``.
     rbf_scale : ()
         ``1 / (2 ell^2)``.
     linear_weights : (q, p)
         ``s2_lin X^T alpha`` (zeros without a linear part).
-    alpha : (n, p)
+    alpha : (m, p)
+        The RBF part's weights.
     y_mean : (p,)
     """
 
@@ -236,9 +240,40 @@ class MeanGP:
     y_mean: jax.Array
 
 
-def mean_gp(posterior, dtype=jnp.float32) -> MeanGP:
+def mean_gp(posterior, dtype=jnp.float32, *, points: int | None = None,
+            tolerance: float | None = None, probes=None) -> MeanGP:
     """A :class:`MeanGP` from a :class:`gpdm_jax.gp.GPPosterior`: constants folded in float64,
-    then cast to ``dtype``."""
+    then cast to ``dtype``.
+
+    By default the mean is exact. With ``points`` or ``tolerance`` its RBF part runs through a
+    subset of the ``n`` training points instead: the first ``m`` points of a farthest-point
+    ordering of the inputs (:func:`farthest_points`: they cover the latent trajectory evenly),
+    with weights fitted to the exact RBF mean ``f = K(P, X) alpha`` at the fitting points
+    ``P`` (the training inputs and every other row of ``probes``) by regularised least
+    squares::
+
+        a = argmin |K(P, X_m) a - f|^2 + 1e-6 s2 a^T K(X_m, X_m) a
+
+    (the subset-of-regressors mean, fitted to the full GP's mean rather than to its targets).
+    The linear part stays exact. A mean then costs about ``m / n`` of the exact one.
+
+    Parameters
+    ----------
+    posterior : gpdm_jax.gp.GPPosterior
+    dtype : jnp dtype
+    points : int, optional
+        ``m`` (``>= n``: all points, the exact mean). With ``tolerance``: the largest ``m``
+        tried.
+    tolerance : float, optional
+        Take the smallest ``m`` of 32, 48, 64, 96, 128, 192, ... whose mean is within
+        ``tolerance`` times the exact mean's spread (RMS error over the outputs and the
+        checking points, spread: the mean over outputs of the exact mean's standard deviation
+        there) at the checking points: the other rows of ``probes`` (the training inputs
+        without probes). The exact mean if none is.
+    probes : (k, q) array, optional
+        Where the mean will be evaluated (for the tracker: training latent points moved by
+        the particles' propagation noise).
+    """
     import numpy as np
 
     kernel = tuple(posterior.kernel)
@@ -246,23 +281,93 @@ def mean_gp(posterior, dtype=jnp.float32) -> MeanGP:
     if unknown:
         raise ValueError(f"the tracker's GP means support rbf, linear and white kernel parts, "
                          f"got {sorted(unknown)}")
+    if points is not None and points < 1:
+        raise ValueError(f"points must be None or >= 1, got {points}")
+    if tolerance is not None and not tolerance > 0:
+        raise ValueError(f"tolerance must be None or positive, got {tolerance}")
     X = np.asarray(posterior.X, np.float64)
     alpha = np.asarray(posterior.alpha, np.float64)
     p = {k: {n: float(v) for n, v in d.items()} for k, d in posterior.params.items()}
+    linear_weights = np.zeros((X.shape[1], alpha.shape[1]))
+    if "linear" in kernel:
+        linear_weights = math.exp(p["linear"]["log_variance"]) * (X.T @ alpha)
+    X_rbf, alpha_rbf = X, alpha
     X_scaled = np.zeros_like(X)
     log_scale = np.zeros(len(X))
     rbf_scale = 0.0
     if "rbf" in kernel:
         inv_ell2 = math.exp(-2.0 * p["rbf"]["log_lengthscale"])
-        X_scaled = X * inv_ell2
+        if points is not None or tolerance is not None:
+            X_rbf, alpha_rbf = _rbf_subset(X, alpha, math.exp(p["rbf"]["log_variance"]),
+                                           inv_ell2, points, tolerance, probes)
+        X_scaled = X_rbf * inv_ell2
         rbf_scale = 0.5 * inv_ell2
-        log_scale = p["rbf"]["log_variance"] - rbf_scale * np.sum(X * X, axis=1)
-    linear_weights = np.zeros((X.shape[1], alpha.shape[1]))
-    if "linear" in kernel:
-        linear_weights = math.exp(p["linear"]["log_variance"]) * (X.T @ alpha)
+        log_scale = p["rbf"]["log_variance"] - rbf_scale * np.sum(X_rbf * X_rbf, axis=1)
     cast = partial(jnp.asarray, dtype=dtype)
     return MeanGP(kernel, cast(X_scaled), cast(log_scale), cast(rbf_scale),
-                  cast(linear_weights), cast(alpha), cast(np.asarray(posterior.y_mean)))
+                  cast(linear_weights), cast(alpha_rbf), cast(np.asarray(posterior.y_mean)))
+
+
+def _rbf_subset(X, alpha, s2, inv_ell2, points, tolerance, probes):
+    """The subset and weights of :func:`mean_gp` (float64 numpy)."""
+    import numpy as np
+
+    def k(A, B):  # no (len(A), len(B), q) difference array: the training sets can be large
+        d2 = np.sum(A * A, axis=1)[:, None] + np.sum(B * B, axis=1)[None, :] - 2.0 * A @ B.T
+        return s2 * np.exp(-0.5 * inv_ell2 * np.maximum(d2, 0.0))
+
+    n = len(X)
+    probes = np.zeros((0, X.shape[1])) if probes is None else np.asarray(probes, np.float64)
+    fit_at = np.concatenate([X, probes[0::2]])
+    check = probes[1::2] if len(probes) >= 2 else X
+    target = k(fit_at, X) @ alpha
+    exact = k(check, X) @ alpha
+    tol = None if tolerance is None else tolerance * float(np.mean(np.std(exact, axis=0)))
+    limit = n if points is None else min(int(points), n)
+    sizes = [limit] if tolerance is None else (
+        [m for m in _SUBSET_SIZES if m < limit] + [limit])
+    order = _farthest_order(X, limit)
+    for m in sizes:
+        if m >= n:
+            break
+        sub = np.sort(order[:m])
+        K = k(fit_at, X[sub])
+        lhs = K.T @ K + 1e-6 * s2 * k(X[sub], X[sub]) + 1e-12 * s2 * s2 * np.eye(m)
+        weights = np.linalg.solve(lhs, K.T @ target)
+        if tol is None:
+            return X[sub], weights
+        err = float(np.sqrt(np.mean((k(check, X[sub]) @ weights - exact) ** 2)))
+        if err <= tol:
+            return X[sub], weights
+    return X, alpha
+
+
+#: Subset sizes :func:`mean_gp` tries with a tolerance (then 384, 512, ... up to ``n``).
+_SUBSET_SIZES = tuple(32 * 2 ** (i // 2) * (3 if i % 2 else 2) // 2 for i in range(24))
+
+
+def _farthest_order(X, m: int):
+    import numpy as np
+
+    X = np.asarray(X, np.float64)
+    m = min(int(m), len(X))
+    chosen = [int(np.argmin(np.sum((X - X.mean(axis=0)) ** 2, axis=1)))]
+    d2 = np.sum((X - X[chosen[0]]) ** 2, axis=1)
+    for _ in range(m - 1):
+        j = int(np.argmax(d2))
+        chosen.append(j)
+        d2 = np.minimum(d2, np.sum((X - X[j]) ** 2, axis=1))
+    return np.asarray(chosen)
+
+
+def farthest_points(X, m: int):
+    """Indices (sorted, int) of ``min(m, n)`` rows of ``X (n, q)`` chosen by farthest-point
+    sampling: the row nearest the mean first, then each time the row farthest from those
+    already chosen (deterministic; ties go to the lowest index). The first ``m`` of a longer
+    ordering are the ordering of ``m``."""
+    import numpy as np
+
+    return np.sort(_farthest_order(X, m))
 
 
 def gp_mean(gp: MeanGP, Xnew: jax.Array) -> jax.Array:

@@ -30,7 +30,7 @@ only propagates and returns an estimate flagged ``has_estimate=False`` (the mean
 never NaN). :meth:`ParticleFilter.run` scans the same step over a sequence with ``lax.scan`` and
 :meth:`ParticleFilter.run_batch` maps ``run`` over many sequences with ``vmap``: all three give the
 same numbers for the same key. Pass the *same* key to every ``step``: the state counts frames and
-the step folds the count into the key (``fold_in(key, state.frame)``) inside the compiled call,
+the step folds the count into the key (``fold_in(key, 3 frame + i)``) inside the compiled call,
 so a live loop does no per-frame key work on the host (indexing a key array costs more than the
 whole step) and ``run`` is exactly a loop of ``step``.
 
@@ -315,6 +315,15 @@ def _any(flag, batch_axis: str | None):
     return jax.lax.psum(flag.astype(jnp.int32), batch_axis) > 0
 
 
+def _frame_keys(key, frame):
+    """The step's three keys, ``fold_in(key, 3 frame + i)`` for i = 0, 1, 2, from one threefry
+    call: a ``fold_in`` then a ``split`` would be two, and on XLA:CPU each is a loop of small
+    kernels that costs about as much as a GP mean of the particles."""
+    data = 3 * frame.astype(jnp.uint32) + jnp.arange(3, dtype=jnp.uint32)
+    keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, data)
+    return keys[0], keys[1], keys[2]
+
+
 def _step(pf: ParticleFilter, state: FilterState, observation, valid, key,
           batch_axis: str | None = None):
     """One filter step. ``batch_axis``: the ``vmap`` axis name when many sequences run at
@@ -328,7 +337,7 @@ def _step(pf: ParticleFilter, state: FilterState, observation, valid, key,
     lw_prior = state.log_weights
     dtype = lw_prior.dtype
     n = lw_prior.shape[0]
-    k_prop, k_reinit, k_res = jax.random.split(jax.random.fold_in(key, state.frame), 3)
+    k_prop, k_reinit, k_res = _frame_keys(key, state.frame)
 
     particles = _cast_like(model.propagate(params, state.particles, k_prop), state.particles,
                            "propagate")

@@ -160,6 +160,39 @@ class TrackingParams:
         variance) made batch tracking 8% faster (949 against 876 frames/s) and the error up
         to 1.4 degrees worse (salsa petite 17.38 -> 18.76; the noisy capture 13.09 -> 13.61,
         behind the seed's 13.46); 64 directions gave 13.50 on the noisy capture.
+    gp_tolerance : float or None
+        The dynamics' and the pose's GP means run through the fewest of their training points
+        (a farthest-point subset, weights fitted to the exact mean:
+        :func:`tracker._kernels.mean_gp`) that reproduce the exact mean within this fraction
+        of its spread (RMS), checked at training latent points moved by the propagation noise
+        (default 0.01). None: every training point (the exact means). Per frame a GP mean
+        costs in proportion to its points, and the dynamics' mean of the 200 particles was the
+        largest single piece of the step. Measured on the 8 test captures of ``volpose bench
+        accuracy`` (the same models, 5 keys each, a script not shipped) with a fixed 128 of
+        349-350 points against all: 11-16% less time per frame of batch tracking (interleaved
+        runs), mean RMS errors within the keys' spread (chicken 11.25/10.96/11.76 ->
+        11.18/10.95/11.72, salsa 16.58/17.35/17.29 -> 16.52/17.26/17.30, tight 10.93 ->
+        10.88, the noisy capture 13.41 +- 0.16 -> 13.53 +- 0.17). The salsa model's pose GP
+        (a lengthscale a third of its dynamics') needs more points than the others for the
+        same error, hence a tolerance rather than a count.
+    neighbour_pose_weight : float
+        ``"neighbours"`` only: the pose latent is ``1 - w`` times the particles' (above) plus
+        ``w`` times the soft neighbours' of the chosen heading candidate: the back-mapping's
+        weights over the training rows (augmentation bodies included) applied to the rows'
+        pose latents (:func:`neighbour_poses`), a per-frame regression from the descriptor
+        to the pose that needs no learning and adds one small product per candidate (default
+        0.5; 0: the particles' pose alone; frames without an estimate always take that).
+        The particles carry the dynamics; the neighbours see this frame's volume, with the
+        bodies of the augmentation. Measured on the 8 test captures of ``volpose bench
+        accuracy`` (the same models, 5 keys each, a script not shipped), w = 0 / 0.3 / 0.5 /
+        0.7: chicken 11.17/10.98/11.81, 10.77/10.49/11.51, 10.60/10.26/11.36,
+        10.53/10.13/11.27 degrees; salsa 16.51/17.38/17.35, 16.33/17.11/17.08,
+        16.31/17.00/17.00, 16.36/16.95/17.00; tight 10.93, 10.83, 10.81, 10.83; the noisy
+        capture 13.60, 13.48, 13.45, 13.45 (sd 0.17-0.24). 0.5 was taken as the even blend,
+        on those same captures (no held-out set). The neighbours' pose alone (w = 1, worked out
+        by a script at the tracked heading) was worse than the even blend on salsa, the tight
+        and the noisy capture (by 0.1-0.4 degrees) and better on the chicken subjects (by
+        0.03-0.2).
     """
 
     n_particles: int = 200
@@ -190,6 +223,8 @@ class TrackingParams:
     neighbour_dims: int | None = None
     pose_estimate: str = "particles"
     pose_samples: int | None = 50
+    gp_tolerance: float | None = 0.01
+    neighbour_pose_weight: float = 0.5
 
     def __post_init__(self) -> None:
         checks = [
@@ -215,6 +250,9 @@ class TrackingParams:
              f"pose_estimate must be one of {POSE_ESTIMATES}"),
             (self.pose_samples is None or self.pose_samples >= 1,
              "pose_samples must be None or >= 1"),
+            (self.gp_tolerance is None or self.gp_tolerance > 0,
+             "gp_tolerance must be None or positive"),
+            (0.0 <= self.neighbour_pose_weight <= 1.0, "neighbour_pose_weight must be in [0, 1]"),
         ]
         for ok, message in checks:
             if not ok:
@@ -287,12 +325,7 @@ def make_params(model: Model, params: TrackingParams) -> dict:
     training points.
     """
     X = np.asarray(model.gpdm.latent)
-    segments = model.metadata.get("training", {}).get("sequences", [len(X)])
-    starts = np.concatenate([[0], np.cumsum(segments)[:-1]]).astype(int)
-    steps = np.diff(X, axis=0)
-    keep = np.ones(len(steps), bool)
-    keep[starts[1:] - 1] = False  # no step across a sequence boundary
-    s2 = float(np.mean(np.sum(steps[keep] ** 2, axis=1))) if keep.any() else 1.0
+    s2, keep = _latent_steps(model)
     s = math.sqrt(max(s2, 1e-12))
     # The back-mapping GP's inputs: the training descriptors, then any augmentation bodies'.
     train_V = np.asarray(model.backmap.X, np.float64)
@@ -328,12 +361,15 @@ def make_params(model: Model, params: TrackingParams) -> dict:
     return {
         "obs_var": variance_gp(model.gpdm.observation),  # float64: the seed's variance term
         # Per-frame means in float32 (tracker._kernels.MeanGP).
-        "dyn32": mean_gp(model.gpdm.dynamics),
+        "dyn32": mean_gp(model.gpdm.dynamics, tolerance=params.gp_tolerance,
+                         probes=gp_probes(model, params)),
         "backmap32": mean_gp(model.backmap),
         "train_V32": train_V32,
         "train_V32_sq": train_sq,
         **projection,
         "train_X32": jnp.asarray(backmap_targets(model.backmap), jnp.float32),
+        **({"train_Z32": jnp.asarray(neighbour_poses(model), jnp.float32)}
+           if _neighbour_pose(params) else {}),
         "neighbour_floor": jnp.float32(params.neighbour_floor * v_step2),
         "nu": f64(2.0 * params.nu_scale * s2),
         "w": f64(params.w_scale * e0),
@@ -341,6 +377,32 @@ def make_params(model: Model, params: TrackingParams) -> dict:
         "reinit_sigma": f64(params.reinit_noise * s / math.sqrt(X.shape[1])),
         "psi_sigma": f64(params.heading_noise),
     }
+
+
+def _latent_steps(model: Model) -> tuple[float, np.ndarray]:
+    """The mean squared latent step of the training sequences, and which of the ``n - 1``
+    consecutive pairs of latent points are steps (not across a sequence boundary)."""
+    X = np.asarray(model.gpdm.latent)
+    segments = model.metadata.get("training", {}).get("sequences", [len(X)])
+    starts = np.concatenate([[0], np.cumsum(segments)[:-1]]).astype(int)
+    steps = np.diff(X, axis=0)
+    keep = np.ones(len(steps), bool)
+    keep[starts[1:] - 1] = False  # no step across a sequence boundary
+    s2 = float(np.mean(np.sum(steps[keep] ** 2, axis=1))) if keep.any() else 1.0
+    return s2, keep
+
+
+def gp_probes(model: Model, params: TrackingParams, copies: int = 4) -> np.ndarray:
+    """Where the tracker evaluates its GP means: ``copies`` of each training latent point
+    moved by the propagation noise (``params.dynamics_noise`` RMS latent steps; float64,
+    seeded, the same for the same model). :func:`tracker._kernels.mean_gp` fits and checks
+    its subset there."""
+    X = np.asarray(model.gpdm.latent, np.float64)
+    sigma = params.dynamics_noise * math.sqrt(max(_latent_steps(model)[0], 1e-12)) / math.sqrt(
+        X.shape[1])
+    rng = np.random.default_rng(0)
+    return np.repeat(X, copies, axis=0) + sigma * rng.standard_normal((copies * len(X),
+                                                                       X.shape[1]))
 
 
 def neighbour_space(train_V: np.ndarray, dims: int | None
@@ -371,6 +433,22 @@ def _neighbour_d2(A: np.ndarray, B: np.ndarray, space, *, pairwise: bool = True)
     if pairwise:
         return np.maximum(a2[:, None] + b2[None, :] - 2.0 * A @ B.T, 0.0)
     return np.maximum(a2 + b2 - 2.0 * np.sum(A * B, axis=1), 0.0)
+
+
+def _neighbour_pose(params: TrackingParams) -> bool:
+    return params.back_mapping == "neighbours" and params.neighbour_pose_weight > 0
+
+
+def neighbour_poses(model: Model) -> np.ndarray:
+    """The pose latent ``(n, k)`` of each back-mapping row (float64): a training frame's is the
+    latent-to-pose GP's target for it; an augmentation body's row is that of the frame it
+    copies (the row whose latent point it shares)."""
+    X = np.asarray(model.gpdm.latent, np.float64)
+    Z = backmap_targets(model.pose_gp)  # (n_frames, k): the pose GP was fitted on (X, Z)
+    rows = backmap_targets(model.backmap)
+    d2 = (np.sum(rows * rows, axis=1)[:, None] - 2.0 * rows @ X.T
+          + np.sum(X * X, axis=1)[None, :])
+    return Z[np.argmin(d2, axis=1)]
 
 
 def backmap_targets(posterior) -> np.ndarray:
@@ -417,11 +495,12 @@ def stack_observations(observations: list[VolumeObservation]) -> VolumeObservati
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=["gp", "gp32", "mean", "components"],
-         meta_fields=["average", "samples"])
+         meta_fields=["average", "samples", "neighbour_weight"])
 @dataclass(frozen=True)
 class _PoseArgs:
     """The pose regression's arrays, and (static) whether to average over the particles and
-    over how many of them (``samples``: None for all)."""
+    over how many of them (``samples``: None for all), and the weight of the neighbours' pose
+    latent (``aux["pose_z"]``) in the blend."""
 
     gp: Any
     gp32: MeanGP
@@ -429,6 +508,7 @@ class _PoseArgs:
     components: jax.Array
     average: bool = True
     samples: int | None = None
+    neighbour_weight: float = 0.0
 
 
 def _angles(args: _PoseArgs, z):
@@ -438,13 +518,19 @@ def _angles(args: _PoseArgs, z):
     return jnp.arctan2(f[c:], f[:c])
 
 
+def _latent_pose(args: _PoseArgs, x):
+    """Latent ``(q,)`` -> pose latent ``(k,)`` through the GP mean (float64)."""
+    return predict(args.gp, x[None, :].astype(jnp.float64))[0][0]
+
+
 def _pose_from_latent(args: _PoseArgs, x):
     """Latent ``(q,)`` -> joint angles ``(c,)`` through the GP mean."""
-    return _angles(args, predict(args.gp, x[None, :].astype(jnp.float64))[0][0])
+    return _angles(args, _latent_pose(args, x))
 
 
 def _pose_from_particles(args: _PoseArgs, particles, log_weights):
-    """The posterior mean of the pose latent over weighted particles ``(n, q)`` -> angles.
+    """The posterior mean of the pose latent ``(k,)`` (float64) over weighted particles
+    ``(n, q)``.
 
     With ``args.samples = m < n`` the mean is taken over ``m`` particles drawn from the weights
     by the inverse CDF at the fixed points ``(k + 1/2) / m`` (a systematic draw with no
@@ -459,7 +545,16 @@ def _pose_from_particles(args: _PoseArgs, particles, log_weights):
         z = jnp.mean(gp_mean(args.gp32, jnp.take(particles, idx, axis=0)), axis=0)
     else:
         z = jnp.tensordot(w, gp_mean(args.gp32, particles), axes=1)
-    return _angles(args, z.astype(jnp.float64))
+    return z.astype(jnp.float64)
+
+
+def _blend(args: _PoseArgs, z, est: pf_mod.Estimate):
+    """The pose latent ``z`` blended with the neighbours' (``aux["pose_z"]``) on frames with
+    an estimate (:attr:`TrackingParams.neighbour_pose_weight`)."""
+    if not args.neighbour_weight:
+        return z
+    lam = jnp.where(est.has_estimate, args.neighbour_weight, 0.0).astype(z.dtype)
+    return (1.0 - lam) * z + lam * est.aux["pose_z"].astype(z.dtype)
 
 
 def _frame(pose, q: int, est: pf_mod.Estimate) -> FrameEstimate:
@@ -501,7 +596,7 @@ class VolumeTracker:
             front_back=self.params.front_back, switch_prob=self.params.switch_prob,
             back_mapping=self.params.back_mapping,
             neighbour_temperature=self.params.neighbour_temperature,
-            projected="desc_basis" in arrays,
+            projected="desc_basis" in arrays, neighbour_pose=_neighbour_pose(self.params),
         )
         config = FilterParams(resample_threshold=self.params.resample_threshold,
                               reinit_log_likelihood=self.params.reinit_log_likelihood,
@@ -509,10 +604,14 @@ class VolumeTracker:
         object.__setattr__(self, "filter", ParticleFilter(vm, arrays, config))
         pca = self.model.pose_pca
         object.__setattr__(self, "_pose_args", _PoseArgs(
-            self.model.pose_gp, mean_gp(self.model.pose_gp), jnp.asarray(pca.mean, jnp.float64),
+            self.model.pose_gp, mean_gp(self.model.pose_gp, tolerance=self.params.gp_tolerance,
+                                        probes=gp_probes(self.model, self.params)),
+            jnp.asarray(pca.mean, jnp.float64),
             jnp.asarray(pca.components, jnp.float64),
             average=self.params.pose_estimate == "particles",
-            samples=self.params.pose_samples))
+            samples=self.params.pose_samples,
+            neighbour_weight=(self.params.neighbour_pose_weight
+                              if _neighbour_pose(self.params) else 0.0)))
 
     @property
     def latent_dim(self) -> int:
@@ -520,8 +619,12 @@ class VolumeTracker:
 
     def initial_aux(self) -> dict:
         q = self.latent_dim
-        return {"heading": jnp.float32(0.0), "backmap": jnp.zeros((q,), jnp.float32),
-                "variance": jnp.float32(0.0), "side": jnp.float32(0.0)}
+        aux = {"heading": jnp.float32(0.0), "backmap": jnp.zeros((q,), jnp.float32),
+               "variance": jnp.float32(0.0), "side": jnp.float32(0.0)}
+        if _neighbour_pose(self.params):
+            k = int(np.asarray(self.model.pose_pca.components).shape[0])
+            aux["pose_z"] = jnp.zeros((k,), jnp.float32)
+        return aux
 
     def init(self, observation: VolumeObservation, key) -> FilterState:
         """The belief before the first frame, drawn around the back-mapping of ``observation``
@@ -593,9 +696,11 @@ def _step_body(pf, pose_args, state, observation, valid, key, batch_axis=None):
         # pose_samples of them drawn from the weights): E[pose], not pose(E[x]); when the
         # cloud is spread over latent points of different poses, their mean is the better
         # guess.
-        angles = _pose_from_particles(pose_args, state.particles[:, :q], state.log_weights)
+        z = _pose_from_particles(pose_args, state.particles[:, :q], state.log_weights)
+        angles = _angles(pose_args, _blend(pose_args, z, est))
         return state, _frame(lambda x: angles, q, est)
-    return state, _frame(lambda x: _pose_from_latent(pose_args, x), q, est)
+    return state, _frame(
+        lambda x: _angles(pose_args, _blend(pose_args, _latent_pose(pose_args, x), est)), q, est)
 
 
 _tracker_step = jax.jit(_step_body)

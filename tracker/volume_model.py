@@ -65,6 +65,10 @@ heading error of the two subjects whose tracking started turned round fell from 
 degrees. tests/tracker/test_tracking.py checks a wrong start is turned round.
 
 
+With ``neighbour_pose`` the same soft-neighbour weights also average the training rows' pose
+latents, and the chosen candidate's rides in ``aux["pose_z"]``: the tracker blends it with the
+particles' pose (:attr:`tracker.tracking.TrackingParams.neighbour_pose_weight`).
+
 ``reinit`` searches the whole circle (``n_search`` candidates), takes the candidate with the
 smallest ``e`` and places the particles around its back-mapped point: used for the first frame
 and whenever the tracker has lost the person.
@@ -146,6 +150,11 @@ class GPDMVolumeModel:
         The distances to the training descriptors take their cross term in a principal
         subspace (``params`` then holds ``desc_mean``, ``desc_basis`` and ``train_C32``, and
         ``train_V32_sq`` is ``|V_j - mean|^2``); False: in the full descriptor.
+    neighbour_pose : bool
+        ``"neighbours"`` only: also average the training rows' pose latents (``params``:
+        ``train_Z32``) with the soft-neighbour weights of each candidate, and carry the chosen
+        candidate's in ``aux["pose_z"]`` (see :attr:`tracker.tracking.TrackingParams.
+        neighbour_pose_weight`).
     """
 
     nz: int
@@ -161,6 +170,7 @@ class GPDMVolumeModel:
     back_mapping: str = "gp"
     neighbour_temperature: float = 0.1
     projected: bool = False
+    neighbour_pose: bool = False
 
     def __post_init__(self) -> None:
         if self.back_mapping not in BACK_MAPPINGS:
@@ -172,6 +182,8 @@ class GPDMVolumeModel:
         if self.heading_search not in HEADING_SEARCHES:
             raise ValueError(f"heading_search must be one of {HEADING_SEARCHES}, got "
                              f"{self.heading_search!r}")
+        if self.neighbour_pose and self.back_mapping != "neighbours":
+            raise ValueError("neighbour_pose needs back_mapping='neighbours'")
 
     @property
     def per_particle(self) -> bool:
@@ -189,9 +201,10 @@ class GPDMVolumeModel:
                                          nz=self.nz, na=self.na, nr=self.nr)
 
     def candidates(self, params, observation, psis):
-        """Back-mapped latent points ``(n_psi, d)`` and the heading term ``e (n_psi,)``."""
+        """Back-mapped latent points ``(n_psi, d)``, the heading term ``e (n_psi,)`` and, with
+        ``neighbour_pose``, the neighbours' pose latents ``(n_psi, k)`` (else None)."""
         V = self.rotated(observation, psis).astype(jnp.float32)
-        d2 = nearest = None
+        d2 = nearest = z_psi = None
         if self.heading_term == "nearest" or self.back_mapping == "neighbours":
             if self.projected:
                 # ||a - b||^2 = |a - mu|^2 + |b - mu|^2 - 2 (a - mu).(b - mu), the cross term
@@ -215,19 +228,29 @@ class GPDMVolumeModel:
                                 params["neighbour_floor"].astype(nearest.dtype))
             weights = jax.nn.softmax(-(d2 - nearest[:, None]) / scale[:, None], axis=1)
             x_psi = weights @ params["train_X32"]
+            if self.neighbour_pose:
+                z_psi = weights @ params["train_Z32"]
         else:
             x_psi = gp_mean(params["backmap32"], V)
         if self.heading_term == "variance":
             e = gp_variance(params["obs_var"], x_psi).astype(jnp.float32)
         else:
             e = nearest
-        return x_psi, e
+        return x_psi, e, z_psi
+
+    def _chosen(self, aux, z_psi, best):
+        """``aux`` with the chosen candidate's neighbour pose latent, if the model keeps one."""
+        if z_psi is not None:
+            aux["pose_z"] = z_psi[best].astype(aux.get("pose_z", z_psi).dtype)
+        return aux
 
     # -- the TrackingModel protocol -----------------------------------------------------------
 
     def propagate(self, params, particles, key):
-        k_x, k_psi = jax.random.split(key)
         x = particles[:, :-1] if self.per_particle else particles
+        # A split only where a second draw needs it (each threefry call is a loop of small
+        # kernels on XLA:CPU).
+        k_x, k_psi = jax.random.split(key) if self.per_particle else (key, None)
         mean = gp_mean(params["dyn32"], x).astype(particles.dtype)
         x = mean + params["dyn_sigma"].astype(particles.dtype) * standard_normal(
             k_x, x.shape, particles.dtype)
@@ -243,7 +266,7 @@ class GPDMVolumeModel:
         if self.front_back:
             return self._ll_front_back(params, particles, observation, aux)
         psis = aux["heading"] + jnp.asarray(self.psi_offsets, aux["heading"].dtype)
-        x_psi, e = self.candidates(params, observation, psis)
+        x_psi, e, z_psi = self.candidates(params, observation, psis)
         x_psi = x_psi.astype(particles.dtype)
         d2 = jnp.sum((particles[:, None, :] - x_psi[None, :, :]) ** 2, axis=-1)  # (n_p, n_psi)
         ll = -d2 / params["nu"] - (e / params["w"])[None, :]
@@ -256,7 +279,7 @@ class GPDMVolumeModel:
             backmap=x_psi[best].astype(aux["backmap"].dtype),
             variance=e[best].astype(aux["variance"].dtype),
         )
-        return jnp.max(ll, axis=1), new_aux
+        return jnp.max(ll, axis=1), self._chosen(new_aux, z_psi, best)
 
     def _ll_front_back(self, params, particles, observation, aux):
         # Candidates around the previous heading (side A) and around its opposite (side B).
@@ -264,7 +287,7 @@ class GPDMVolumeModel:
         offsets = jnp.asarray(self.psi_offsets, h.dtype)
         m = offsets.shape[0]
         psis = jnp.concatenate([h + offsets, h + jnp.pi + offsets])
-        x_psi, e = self.candidates(params, observation, psis)
+        x_psi, e, z_psi = self.candidates(params, observation, psis)
         x_psi = x_psi.astype(particles.dtype)
         d2 = jnp.sum((particles[:, None, :] - x_psi[None, :, :]) ** 2, axis=-1)  # (n_p, 2m)
         ll = (-d2 / params["nu"] - (e / params["w"])[None, :]).astype(particles.dtype)
@@ -294,14 +317,14 @@ class GPDMVolumeModel:
             variance=e[best].astype(aux["variance"].dtype),
             side=jnp.abs(post).astype(aux["side"].dtype),
         )
-        return side_ll, new_aux
+        return side_ll, self._chosen(new_aux, z_psi, best)
 
     def _ll_particles(self, params, particles, observation, aux):
         # Every particle carries its own heading: the descriptor is turned to each of the
         # grid's headings once per frame, and each particle reads the grid cell of its heading.
         # Both front and back stay represented until the dynamics tell them apart.
         grid = self.grid(particles.dtype)
-        x_grid, e_grid = self.candidates(params, observation, grid)
+        x_grid, e_grid, z_grid = self.candidates(params, observation, grid)
         x, psi = particles[:, :-1], particles[:, -1]
         step = 2 * jnp.pi / self.n_search
         cell = jnp.mod(jnp.round(psi / step).astype(jnp.int32), self.n_search)
@@ -318,12 +341,12 @@ class GPDMVolumeModel:
             backmap=x_grid[cell[best]].astype(aux["backmap"].dtype),
             variance=e_grid[cell[best]].astype(aux["variance"].dtype),
         )
-        return ll, new_aux
+        return ll, self._chosen(new_aux, z_grid, cell[best])
 
     def reinit(self, params, observation, aux, key):
         n = self.n_particles
         psis = self.grid(aux["heading"].dtype)
-        x_psi, e = self.candidates(params, observation, psis)
+        x_psi, e, z_psi = self.candidates(params, observation, psis)
         k_cell, k_x, k_jit = jax.random.split(key, 3)
         if self.per_particle:
             # Headings drawn in proportion to exp(-e / w): every plausible turn (typically the
@@ -353,7 +376,7 @@ class GPDMVolumeModel:
             variance=e[best].astype(aux["variance"].dtype),
             side=jnp.asarray(odds).astype(aux["side"].dtype),
         )
-        return particles, new_aux
+        return particles, self._chosen(new_aux, z_psi, best)
 
 
 def _wrap(angle):

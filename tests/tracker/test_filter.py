@@ -194,7 +194,7 @@ def test_invalid_frame_propagates_only(rw_filter):
     assert not bool(est.has_estimate) and not bool(est.reinitialised)
     # Weights untouched; particles are exactly the propagated ones (same key split as the step).
     np.testing.assert_array_equal(new.log_weights, state.log_weights)
-    k_prop = jax.random.split(jax.random.fold_in(key, 3), 3)[0]
+    k_prop = jax.random.fold_in(key, 3 * 3)  # the step's propagation key: fold_in(key, 3 t)
     np.testing.assert_allclose(new.particles, rw_propagate(RW_PARAMS, state.particles, k_prop),
                                rtol=1e-6, atol=1e-7)
     _assert_trees_equal(new.aux, state.aux)

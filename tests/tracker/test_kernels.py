@@ -1,4 +1,5 @@
-"""The tracker's per-frame kernels: folded GP means and Box-Muller normal draws."""
+"""The tracker's per-frame kernels: folded GP means (exact and through a subset of points),
+farthest-point subsets and Box-Muller normal draws."""
 
 from __future__ import annotations
 
@@ -6,11 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats
 
 from gpdm_jax.gp import make_posterior
 from tests.reference.gp_ref import gp_predict_ref, linear_ref, rbf_ref
-from tracker._kernels import gp_mean, mean_gp, standard_normal
+from tracker._kernels import farthest_points, gp_mean, mean_gp, standard_normal
 
 
 def _posterior(rng, kernel):
@@ -54,6 +57,85 @@ def test_folded_mean_matches_the_closed_form(global_random_seed, kernel):
     got = np.asarray(gp_mean(mean_gp(post), Xs))
     assert got.dtype == np.float32
     np.testing.assert_allclose(got, ref, atol=2e-4 * np.abs(ref).max())
+
+
+def test_mean_through_all_points_is_the_exact_mean(global_random_seed):
+    rng = np.random.default_rng(global_random_seed)
+    post, *_ = _posterior(rng, ("rbf", "linear", "white"))
+    exact = mean_gp(post, jnp.float64)
+    for points in (30, 31, 1000):
+        folded = mean_gp(post, jnp.float64, points=points)
+        for a, b in zip(jax.tree.leaves(folded), jax.tree.leaves(exact), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("kernel", [("rbf", "linear", "white"), ("rbf", "white")])
+def test_mean_through_a_subset_is_the_least_squares_fit(global_random_seed, kernel):
+    rng = np.random.default_rng(global_random_seed)
+    post, params, X, Y = _posterior(rng, kernel)
+    m = 12
+    sub = farthest_points(X, m)
+    # Reference: the RBF part's weights as an augmented least-squares problem
+    # min |K_nm a - f|^2 + lam a^T K_mm a  =  min |[K_nm; sqrt(lam) R] a - [f; 0]|^2
+    # with K_mm = R^T R, then the mean at new points by dense kernels.
+    ell = np.exp(float(params["rbf"]["log_lengthscale"]))
+    s2 = np.exp(float(params["rbf"]["log_variance"]))
+    K_nn = rbf_ref(X, X, ell, s2)
+    f = K_nn @ np.asarray(post.alpha)
+    K_nm, K_mm = K_nn[:, sub], K_nn[np.ix_(sub, sub)]
+    R = np.linalg.cholesky(K_mm + 1e-12 * s2 * np.eye(m)).T
+    lam = 1e-6 * s2
+    A = np.concatenate([K_nm, np.sqrt(lam) * R])
+    a = np.linalg.lstsq(A, np.concatenate([f, np.zeros((m, f.shape[1]))]), rcond=None)[0]
+    Xs = np.concatenate([rng.standard_normal((5, 4)) * 1.5, X[:3]])
+    lin = np.zeros((len(Xs), Y.shape[1]))
+    if "linear" in kernel:
+        lin = linear_ref(Xs, X, np.exp(float(params["linear"]["log_variance"]))) @ np.asarray(
+            post.alpha)
+    ref = rbf_ref(Xs, X[sub], ell, s2) @ a + lin + np.asarray(post.y_mean)
+    got = np.asarray(gp_mean(mean_gp(post, jnp.float64, points=m), Xs))
+    np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
+
+
+def test_mean_through_a_subset_approaches_the_exact_mean():
+    # A smooth function of densely sampled 1-D inputs: a few well-spread points carry it.
+    rng = np.random.default_rng(0)
+    X = np.sort(rng.uniform(-3, 3, 200))[:, None]
+    Y = np.sin(X) + 0.01 * rng.standard_normal(X.shape)
+    params = {"rbf": {"log_lengthscale": jnp.float64(0.0), "log_variance": jnp.float64(0.0)},
+              "white": {"log_variance": jnp.float64(np.log(1e-4))}}
+    post = make_posterior(("rbf", "white"), params, X, Y, y_mean=Y.mean(0), jitter=0.0)
+    Xs = np.linspace(-3, 3, 101)[:, None]
+    exact = np.asarray(gp_mean(mean_gp(post, jnp.float64), Xs))
+    errors = [np.abs(np.asarray(gp_mean(mean_gp(post, jnp.float64, points=m), Xs)) - exact).max()
+              for m in (5, 10, 20)]
+    assert errors[2] < 1e-3 and errors[2] < errors[1] < errors[0]
+
+
+def test_farthest_points_by_hand():
+    X = np.arange(11.0)[:, None]  # 0..10: the mean is 5, then 0 (tie with 10: lowest), then 10
+    assert farthest_points(X, 1).tolist() == [5]
+    assert farthest_points(X, 3).tolist() == [0, 5, 10]
+    # then 2, 3, 7 and 8 lie 2 from the subset: 2 (the lowest), after which 7
+    assert farthest_points(X, 5).tolist() == [0, 2, 5, 7, 10]
+    assert farthest_points(X, 50).tolist() == list(range(11))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 40), st.integers(1, 3))
+def test_farthest_points_cover_the_set(seed, n, q):
+    X = np.random.default_rng(seed).standard_normal((n, q))
+    m = max(1, n // 3)
+    idx = farthest_points(X, m)
+    assert len(idx) == len(set(idx.tolist())) == m and np.all(np.diff(idx) > 0)
+    # Every point lies within the covering radius r of the subset, and the chosen points are
+    # at least r apart: each was the farthest point when it was chosen.
+    d = np.sqrt(np.sum((X[:, None] - X[None, idx]) ** 2, axis=-1))
+    r = d.min(axis=1).max()
+    if m > 1:
+        pair = d[idx]
+        np.fill_diagonal(pair, np.inf)
+        assert pair.min() >= r - 1e-12
 
 
 def test_folded_mean_rejects_other_kernels():

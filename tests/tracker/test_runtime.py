@@ -32,7 +32,8 @@ def _run(**env) -> dict:
 
 
 @pytest.mark.parametrize(("env", "want_async", "want_flags"), [
-    ({}, False, "--xla_cpu_multi_thread_eigen=false"),
+    ({}, False, "--xla_cpu_multi_thread_eigen=false "
+                "--xla_cpu_copy_insertion_use_region_analysis=true"),
     ({"VOLPOSE_ASYNC_DISPATCH": "1", "XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}, True,
      "--xla_cpu_enable_fast_math=false"),
 ])

@@ -230,7 +230,11 @@ def test_pose_samples_give_the_weighted_mean():
     every weight is a multiple of ``1 / m`` the ``m`` drawn particles are each particle exactly
     ``m W`` times, so the mean is the weighted mean over all particles; otherwise it stays
     within the spread of the particles' poses."""
-    from tracker.tracking import _pose_from_particles
+    from tracker.tracking import _angles
+    from tracker.tracking import _pose_from_particles as pose_latent
+
+    def _pose_from_particles(args, X, lw):  # the posterior-mean pose latent, as angles
+        return _angles(args, pose_latent(args, X, lw))
 
     args = toy_tracker()._pose_args
     X = jnp.asarray(np.asarray(toy_model().gpdm.latent)[::6][:8], jnp.float32)

@@ -23,6 +23,7 @@ import pytest
 
 from descriptor.cylindrical import DescriptorParams, describe, rotate
 from gpdm_jax.gp import predict
+from gpdm_jax.poses import PosePCA
 from tracker.tracking import (
     MIN_SURFACE_VOXELS,
     TrackingParams,
@@ -36,6 +37,7 @@ from tracker.volume_model import PAD_KEY, VolumeObservation
 #: Frames per cycle of the toy's motion; the training take is two cycles.
 PERIOD = 30
 N_TRAIN = 60
+TRAIN_PHASES = 2 * np.pi * np.arange(N_TRAIN) / PERIOD
 DPARAMS = DescriptorParams(5, 16, 2, capacity=8192)
 #: Settings small enough for the test budget; the window search around the previous heading
 #: (the references below work out that computation). The weight widths are pinned to values
@@ -97,7 +99,7 @@ def toy_model():
     """The model fitted on two cycles of the toy facing +x (cached: fitting compiles)."""
     from gpdm_jax.model import fit_model
 
-    phases = 2 * np.pi * np.arange(N_TRAIN) / PERIOD
+    phases = TRAIN_PHASES
     V = np.stack([toy_descriptor(p).features for p in phases])
     meta = {"descriptor": {"nz": DPARAMS.nz, "na": DPARAMS.na, "nr": DPARAMS.nr}}
     return fit_model([V], [toy_pose(phases)], latent_dim=3, max_iters=150, gp_max_iters=150,
@@ -259,6 +261,20 @@ def test_log_likelihood_is_eq4(term, back_mapping, dims):
     np.testing.assert_allclose(np.asarray(ll), ref.max(axis=1), rtol=1e-4, atol=1e-4)
     best = np.argmax(np.log(np.sum(np.exp(ref - ref.max()), axis=0)))
     assert angle_error(new_aux["heading"], psis[best]) < 1e-5
+    if back_mapping == "neighbours":
+        # The neighbours' pose latent of the chosen candidate: the same weights over the
+        # training rows' pose latents (the PCA of the training poses).
+        assert vm.neighbour_pose
+        V = rotate(d, [-float(psis[best])])[0].astype(np.float64)
+        d2 = _reference_d2(train_V, V[None], train_V, dims)[0]
+        a = -(d2 - d2.min()) / max(PARAMS.neighbour_temperature * d2.min(),
+                                   PARAMS.neighbour_floor * step2)
+        Z = PosePCA.from_state(model.pose_pca).transform(toy_pose(TRAIN_PHASES))
+        z = np.exp(a - a.max()) @ Z / np.sum(np.exp(a - a.max()))
+        np.testing.assert_allclose(np.asarray(new_aux["pose_z"]), z, rtol=1e-3,
+                                   atol=1e-3 * np.abs(z).max())
+    else:
+        assert "pose_z" not in new_aux
 
 
 @pytest.mark.parametrize(("heading", "odds"), [(0.25, 3.0), (0.25 + np.pi, 0.0),
@@ -325,3 +341,51 @@ def test_reinit_finds_the_heading(psi):
     np.testing.assert_allclose(np.asarray(particles).mean(axis=0), centre,
                                atol=4 * spread / math.sqrt(PARAMS.n_particles))
     assert np.asarray(particles).std(axis=0) == pytest.approx(np.full(3, spread), rel=0.35)
+
+
+def test_neighbour_poses_follow_the_rows_frames():
+    """Each back-mapping row's pose latent: a training frame's own, an augmentation body's row
+    the frame it copies (the one whose latent point it was mapped to)."""
+    from types import SimpleNamespace
+
+    from gpdm_jax.gp import make_posterior
+    from tracker.tracking import neighbour_poses
+
+    rng = np.random.default_rng(0)
+    X, Z = rng.normal(size=(10, 2)), rng.normal(size=(10, 3))
+    copies = np.array([3, 3, 7, 0, 9])
+    rows = np.concatenate([np.arange(10), copies])
+    params = {"rbf": {"log_lengthscale": jnp.float64(0.0), "log_variance": jnp.float64(0.0)},
+              "white": {"log_variance": jnp.float64(-2.0)}}
+    pose_gp = make_posterior(("rbf", "white"), params, X, Z, y_mean=Z.mean(0), jitter=0.0)
+    V = rng.normal(size=(len(rows), 4))
+    backmap = make_posterior(("rbf", "white"), params, V, X[rows], y_mean=X.mean(0),
+                             jitter=0.0)
+    fake = SimpleNamespace(gpdm=SimpleNamespace(latent=X), pose_gp=pose_gp, backmap=backmap)
+    np.testing.assert_allclose(neighbour_poses(fake), Z[rows], atol=1e-8)
+
+
+def test_neighbour_pose_blend_in_the_step():
+    """With ``neighbour_pose_weight`` w the step's pose latent is ``(1 - w)`` the particles'
+    posterior mean plus ``w`` the chosen candidate's neighbour pose latent; a frame without an
+    estimate gets the particles' pose alone."""
+    from dataclasses import replace
+
+    from tracker.tracking import _angles, _pose_from_particles
+
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, back_mapping="neighbours",
+                                                 neighbour_pose_weight=0.25))
+    args = tracker._pose_args
+    assert args.neighbour_weight == 0.25 and tracker.filter.model.neighbour_pose
+    obs, valid = toy_observations([2.0, 2.2], [0.3, 0.3])
+    key = jax.random.key(0)
+    frame = jax.tree.map(lambda a: a[0], obs)
+    state = tracker.init(frame, key)
+    q = tracker.latent_dim
+    for valid_now in (True, False):
+        new, est = tracker.step(state, jax.tree.map(lambda a: a[1], obs), valid_now, key)
+        z_p = _pose_from_particles(args, new.particles[:, :q], new.log_weights)
+        z = 0.75 * z_p + 0.25 * np.asarray(new.aux["pose_z"], np.float64) if valid_now else z_p
+        assert bool(est.has_estimate) is valid_now
+        np.testing.assert_allclose(np.asarray(est.angles), np.asarray(_angles(args, z)),
+                                   atol=2e-5)

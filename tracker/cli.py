@@ -264,7 +264,8 @@ def _add_track(sub) -> None:
     p.add_argument("--skeleton", type=Path, default=None,
                    help="apply the angles to this ASF skeleton (default: the training subject's)")
     p.add_argument("--json", type=Path, default=None, help="per-frame details (JSON)")
-    p.add_argument("--particles", type=int, default=200)
+    p.add_argument("--particles", type=int, default=None,
+                   help="particles of the tracker (default: TrackingParams' default, 120)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(run=_run_track)
 
@@ -287,7 +288,9 @@ def _run_track(args) -> int:
         skeleton = mocap.read_asf(args.skeleton)
     else:
         skeleton = skeleton_of(model)
-    tracker = VolumeTracker(model, TrackingParams(n_particles=args.particles))
+    params = TrackingParams() if args.particles is None else TrackingParams(
+        n_particles=args.particles)
+    tracker = VolumeTracker(model, params)
     result = track_capture(tracker, args.capture, seed=args.seed, progress=True)
     fps = float(model.metadata.get("fps", 30.0))
     write_estimate(result.estimates, args.out, skeleton, fps=fps)

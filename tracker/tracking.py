@@ -76,7 +76,15 @@ class TrackingParams:
     Parameters
     ----------
     n_particles : int
-        Particles in the latent space (default 200).
+        Particles in the latent space (default 120; 200 before the neighbours' pose blend
+        below). Measured on the 8 test captures of ``volpose bench accuracy`` with the other
+        defaults (the same models, 5 keys each, a script not shipped), 200 / 150 / 120 / 100
+        particles: mean RMS errors within 0.1 degrees of each other (chicken
+        10.60/10.26/11.36 with 200, 10.64/10.25/11.39 with 120; salsa 16.31/17.00/17.00,
+        16.39/16.98/16.95; tight 10.81, 10.82; the noisy capture 13.45 +- 0.22, 13.31 +-
+        0.23), and batch tracking of one sequence 1.0-1.3x the seed's speed with 200 against
+        1.24-1.34x with 120 (interleaved runs; 128 particles were slower than 120 there, for
+        reasons of XLA's, not of the arithmetic).
     heading_search : {"window", "particles"}
         ``"window"`` (default): the seed's search, ``n_psi`` candidates within ``psi_window``
         of the previous heading, max over them (eq. 4). ``"particles"``: every particle
@@ -166,7 +174,7 @@ class TrackingParams:
         :func:`tracker._kernels.mean_gp`) that reproduce the exact mean within this fraction
         of its spread (RMS), checked at training latent points moved by the propagation noise
         (default 0.01). None: every training point (the exact means). Per frame a GP mean
-        costs in proportion to its points, and the dynamics' mean of the 200 particles was the
+        costs in proportion to its points, and the dynamics' mean of 200 particles was the
         largest single piece of the step. Measured on the 8 test captures of ``volpose bench
         accuracy`` (the same models, 5 keys each, a script not shipped) with a fixed 128 of
         349-350 points against all: 11-16% less time per frame of batch tracking (interleaved
@@ -195,7 +203,7 @@ class TrackingParams:
         0.03-0.2).
     """
 
-    n_particles: int = 200
+    n_particles: int = 120
     n_psi: int = 16
     psi_window: float = math.radians(30.0)
     n_search: int = 32

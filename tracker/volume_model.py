@@ -200,10 +200,29 @@ class GPDMVolumeModel:
         return dk.rotated_histograms_psi(observation.keys, observation.n, -psis,
                                          nz=self.nz, na=self.na, nr=self.nr)
 
-    def candidates(self, params, observation, psis):
+    def rotated_grid(self, observation: VolumeObservation) -> jax.Array:
+        """:meth:`rotated` at the ``n_search`` headings of :meth:`grid`, ``(n_search, D)``.
+
+        When the grid has ``r`` headings per azimuth bin (``n_search = r na``), heading ``k``
+        is ``b = k // r`` whole bins plus the fraction ``(k % r) / r`` of one: its descriptor
+        is that fraction's, its azimuth bins moved by ``b`` (``V_k[a] = V_{k % r}[a + b]``).
+        So only ``r`` rotations need the binary searches of the keys (2 instead of 32 for the
+        default grid); the others are gathers. Otherwise every heading is rotated.
+        """
+        if self.n_search % self.na:
+            return self.rotated(observation, self.grid())
+        r = self.n_search // self.na
+        base = self.rotated(observation, self.grid()[:r]).reshape(r, self.nz, self.na, self.nr)
+        k = jnp.arange(self.n_search)
+        shifted = (jnp.arange(self.na)[None, :] + (k // r)[:, None]) % self.na  # (n_search, na)
+        out = jnp.take_along_axis(base[k % r], shifted[:, None, :, None], axis=2)
+        return out.reshape(self.n_search, -1)
+
+    def candidates(self, params, observation, psis, V=None):
         """Back-mapped latent points ``(n_psi, d)``, the heading term ``e (n_psi,)`` and, with
-        ``neighbour_pose``, the neighbours' pose latents ``(n_psi, k)`` (else None)."""
-        V = self.rotated(observation, psis).astype(jnp.float32)
+        ``neighbour_pose``, the neighbours' pose latents ``(n_psi, k)`` (else None). ``V``: the
+        turned descriptors, if the caller has them (:meth:`rotated_grid`)."""
+        V = (self.rotated(observation, psis) if V is None else V).astype(jnp.float32)
         d2 = nearest = z_psi = None
         if self.heading_term == "nearest" or self.back_mapping == "neighbours":
             if self.projected:
@@ -324,7 +343,8 @@ class GPDMVolumeModel:
         # grid's headings once per frame, and each particle reads the grid cell of its heading.
         # Both front and back stay represented until the dynamics tell them apart.
         grid = self.grid(particles.dtype)
-        x_grid, e_grid, z_grid = self.candidates(params, observation, grid)
+        x_grid, e_grid, z_grid = self.candidates(params, observation, grid,
+                                                 self.rotated_grid(observation))
         x, psi = particles[:, :-1], particles[:, -1]
         step = 2 * jnp.pi / self.n_search
         cell = jnp.mod(jnp.round(psi / step).astype(jnp.int32), self.n_search)
@@ -346,7 +366,8 @@ class GPDMVolumeModel:
     def reinit(self, params, observation, aux, key):
         n = self.n_particles
         psis = self.grid(aux["heading"].dtype)
-        x_psi, e, z_psi = self.candidates(params, observation, psis)
+        x_psi, e, z_psi = self.candidates(params, observation, psis,
+                                          self.rotated_grid(observation))
         k_cell, k_x, k_jit = jax.random.split(key, 3)
         if self.per_particle:
             # Headings drawn in proportion to exp(-e / w): every plausible turn (typically the

@@ -35,8 +35,9 @@ TINY = replace(
                   "18_15.amc", (60, 90), (("tall", "kimono"),)),),
     width=320, height=240, voxel=0.035, max_iters=40, n_particles=None, strip_count=3,
 )
-# n_particles None: the default tracker (200 particles). With 100 the ratio below was 0.61
-# (0.58 with 200) once the soft-neighbour back-mapping became the default (0.60 before).
+# n_particles None: the default tracker (120 particles; 200 until the neighbours' pose blend).
+# With 100 the ratio below was 0.61 (0.58 with 200) once the soft-neighbour back-mapping became
+# the default (0.60 before).
 
 
 @pytest.fixture(scope="module")

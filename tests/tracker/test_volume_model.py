@@ -389,3 +389,22 @@ def test_neighbour_pose_blend_in_the_step():
         assert bool(est.has_estimate) is valid_now
         np.testing.assert_allclose(np.asarray(est.angles), np.asarray(_angles(args, z)),
                                    atol=2e-5)
+
+
+@pytest.mark.parametrize("n_search", [16, 32, 64, 24])
+def test_rotated_grid_is_the_grid_rotated(n_search):
+    """The whole-circle grid's descriptors from r fractional rotations and azimuth moves equal
+    the direct rotation of every heading (24 headings are not a multiple of the 16 azimuth
+    bins: rotated directly)."""
+    from dataclasses import replace
+
+    vm = replace(toy_tracker().filter.model, n_search=n_search)
+    for phase, psi in ((1.3, 0.7), (4.0, -2.2)):
+        obs, _ = observation_from_descriptor(toy_descriptor(phase, psi))
+        direct = np.asarray(vm.rotated(obs, vm.grid()))
+        # One voxel more or less in a bin at most (a voxel on a fraction boundary).
+        np.testing.assert_allclose(np.asarray(vm.rotated_grid(obs)), direct, rtol=0,
+                                   atol=1.01 / float(obs.n))
+        # ... and the grid's rotations agree with descriptor.rotate, the reference.
+        ref = rotate(toy_descriptor(phase, psi), [-float(g) for g in np.asarray(vm.grid())])
+        np.testing.assert_allclose(direct, ref, atol=1.01 / float(obs.n))

@@ -159,7 +159,7 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
                 protocol["speed"] = _paired_speed(timed, [r for r in rows
                                                           if r["protocol"] == p.name])
                 ctx.stage(f"{p.name}: seed and volpose timed in turn, "
-                          f"{INTERLEAVED_ROUNDS} rounds: volpose "
+                          f"{protocol['speed']['rounds']} rounds: volpose "
                           f"{protocol['speed']['volpose_over_seed']:.2f}x the seed's "
                           "frames/s", t0)
             if ctx.checkpoint is not None:  # a run that fails later keeps what it finished
@@ -170,8 +170,13 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
             "rows": _clean(rows)}
 
 
-#: Rounds of the trackers' interleaved timing (each round times each compiled scan once).
+#: Rounds of the trackers' interleaved timing (each round times each compiled scan once), at
+#: least, and more (two at a time, up to INTERLEAVED_MAX_ROUNDS) until the timed calls add up
+#: to INTERLEAVED_SECONDS: one 300-frame sequence takes about 0.1 s a call, and 7 rounds of it
+#: gave volpose/seed ratios whose median moved from 0.9 to 1.3 from one run to the next.
 INTERLEAVED_ROUNDS = 7
+INTERLEAVED_SECONDS = 10.0
+INTERLEAVED_MAX_ROUNDS = 61
 
 
 def _paired_speed(timed: dict, rows: list[dict]) -> dict:
@@ -179,14 +184,16 @@ def _paired_speed(timed: dict, rows: list[dict]) -> dict:
     and set their rows' frames/s to the median of those rounds (keeping the first figure as
     ``fps_alone``); returns the protocol's speed record, with volpose's frames/s over the
     seed's as the median of the round-by-round ratios."""
-    times = M.interleaved_times({m: r.timer for m, r in timed.items()}, INTERLEAVED_ROUNDS)
+    times = M.interleaved_times({m: r.timer for m, r in timed.items()}, INTERLEAVED_ROUNDS,
+                                min_seconds=INTERLEAVED_SECONDS,
+                                max_rounds=INTERLEAVED_MAX_ROUNDS)
     fps = {m: r.angles.shape[0] * r.angles.shape[1] / float(np.median(times[m]))
            for m, r in timed.items()}
     for r in rows:
         if r["method"] in fps:
             r["fps_alone"], r["fps"] = r["fps"], fps[r["method"]]
     ratios = np.asarray(times["seed"]) / np.asarray(times["volpose"])
-    return {"rounds": INTERLEAVED_ROUNDS, "seconds": times, "fps": fps,
+    return {"rounds": len(times["seed"]), "seconds": times, "fps": fps,
             "volpose_over_seed": float(np.median(ratios)),
             "volpose_over_seed_range": [float(ratios.min()), float(ratios.max())]}
 
@@ -247,9 +254,12 @@ def accuracy_tables(doc: dict[str, Any]) -> str:
                 "keys (± their standard deviation in the tables below); compile time is the "
                 "first run's."]
     if any(speeds):
+        rounds = sorted({sp["rounds"] for sp in speeds if sp})
+        span = (f"{rounds[0]}" if len(rounds) == 1 else f"{rounds[0]}-{rounds[-1]}")
         out += ["", "The trackers' frames/s come from timing their compiled programs in turn "
-                f"({INTERLEAVED_ROUNDS} rounds; medians); the speed ratio is the median of "
-                "the round-by-round ratios."]
+                f"({span} rounds, at least {INTERLEAVED_SECONDS:.0f} s of timed calls per "
+                "protocol; medians); the speed ratio is the median of the round-by-round "
+                "ratios."]
     out.append("")
     for p in doc["protocols"]:
         noise = (f"noise `{p['noise']}`" if p.get("train_noise", p["noise"]) == p["noise"]

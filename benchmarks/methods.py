@@ -240,16 +240,25 @@ def _estimate_arrays(est) -> dict[str, np.ndarray]:
             "latent": np.asarray(est.latent, np.float64)}
 
 
-def interleaved_times(timers: dict[str, Any], rounds: int) -> dict[str, list[float]]:
+def interleaved_times(timers: dict[str, Any], rounds: int, *, min_seconds: float = 0.0,
+                      max_rounds: int | None = None) -> dict[str, list[float]]:
     """Seconds of each timer over ``rounds`` rounds, the timers taking turns in every round
     (and the order reversed every other round), so that a change in the machine's load falls
     on all of them alike: their ratios round by round are what to compare.
+
+    ``min_seconds``: then two rounds more at a time until the timed calls add up to at least
+    this (at most ``max_rounds`` rounds in all): short programs get more rounds, so that their
+    medians span the same stretch of the shared machine's load as long ones.
     """
     names = list(timers)
     out: dict[str, list[float]] = {n: [] for n in names}
-    for r in range(rounds):
-        for n in (names if r % 2 == 0 else names[::-1]):
-            out[n].append(float(timers[n]()))
+    limit = max(rounds, max_rounds if max_rounds is not None else rounds)
+    r = 0
+    while r < rounds or (sum(map(sum, out.values())) < min_seconds and r + 2 <= limit):
+        for _ in range(1 if r < rounds else 2):
+            for n in (names if r % 2 == 0 else names[::-1]):
+                out[n].append(float(timers[n]()))
+            r += 1
     return out
 
 

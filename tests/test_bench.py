@@ -87,6 +87,17 @@ def test_interleaved_times_take_turns() -> None:
     times = interleaved_times({"a": timer("a", 1.0), "b": timer("b", 2.0)}, rounds=3)
     assert calls == ["a", "b", "b", "a", "a", "b"]
     assert times == {"a": [1.0] * 3, "b": [2.0] * 3}
+    # Short timers get two rounds more at a time until their calls add up to min_seconds
+    # (3 rounds: 9 s; 5 rounds: 15 s >= 10 s), within max_rounds.
+    calls.clear()
+    times = interleaved_times({"a": timer("a", 1.0), "b": timer("b", 2.0)}, rounds=3,
+                              min_seconds=10.0, max_rounds=9)
+    assert calls == ["a", "b", "b", "a", "a", "b", "b", "a", "a", "b"]
+    assert len(times["a"]) == len(times["b"]) == 5
+    calls.clear()
+    times = interleaved_times({"a": timer("a", 1.0), "b": timer("b", 2.0)}, rounds=3,
+                              min_seconds=100.0, max_rounds=6)
+    assert len(times["a"]) == 5  # two at a time: a sixth round alone would break the pairs
 
 
 def test_over_runs_by_hand() -> None:

@@ -112,6 +112,35 @@ def test_mean_through_a_subset_approaches_the_exact_mean():
     assert errors[2] < 1e-3 and errors[2] < errors[1] < errors[0]
 
 
+def test_mean_with_a_tolerance_takes_the_fewest_points_that_meet_it():
+    from tracker._kernels import _SUBSET_SIZES
+
+    rng = np.random.default_rng(1)
+    X = np.sort(rng.uniform(-3, 3, 300))[:, None]
+    Y = np.sin(2 * X) + 0.01 * rng.standard_normal(X.shape)
+    params = {"rbf": {"log_lengthscale": jnp.float64(np.log(0.4)),
+                      "log_variance": jnp.float64(0.0)},
+              "white": {"log_variance": jnp.float64(np.log(1e-4))}}
+    post = make_posterior(("rbf", "white"), params, X, Y, y_mean=Y.mean(0), jitter=0.0)
+    probes = np.repeat(X, 2, axis=0) + 0.05 * rng.standard_normal((600, 1))
+    check = probes[1::2]
+    exact = np.asarray(gp_mean(mean_gp(post, jnp.float64), check))
+    spread = float(np.mean(np.std(exact - np.asarray(post.y_mean), axis=0)))
+
+    def error(m):
+        got = np.asarray(gp_mean(mean_gp(post, jnp.float64, points=m, probes=probes), check))
+        return float(np.sqrt(np.mean((got - exact) ** 2)))
+
+    tol = 1e-3
+    chosen = mean_gp(post, jnp.float64, tolerance=tol, probes=probes).alpha.shape[0]
+    assert chosen in _SUBSET_SIZES and chosen < len(X)
+    assert error(chosen) <= tol * spread
+    smaller = [m for m in _SUBSET_SIZES if m < chosen]
+    assert not smaller or error(smaller[-1]) > tol * spread
+    # A tolerance no subset meets: the exact mean.
+    assert mean_gp(post, jnp.float64, tolerance=1e-12, probes=probes).alpha.shape[0] == len(X)
+
+
 def test_farthest_points_by_hand():
     X = np.arange(11.0)[:, None]  # 0..10: the mean is 5, then 0 (tie with 10: lowest), then 10
     assert farthest_points(X, 1).tolist() == [5]

@@ -2,8 +2,10 @@
 
 :class:`VolumeTracker` wraps a :class:`gpdm_jax.model.Model` into a
 :class:`tracker.filter.ParticleFilter` whose model is :class:`tracker.volume_model.GPDMVolumeModel`
-(DESIGN.md section 7), and adds the pose regression (latent -> GP -> pose PCA -> joint angles)
-and the root position (from the hull's centroid). Three ways to use it:
+(DESIGN.md section 7), and adds the pose regression (latent -> GP -> pose PCA -> joint angles,
+by default blended with the pose of the frame's soft nearest training volumes:
+:attr:`TrackingParams.neighbour_pose_weight`) and the root position (from the hull's
+centroid). Three ways to use it:
 
 - live: ``state = tracker.init(obs0, key)``, then per frame
   ``state, frame = tracker.step(state, obs, valid, key)`` (one jitted call: propagate, weight,

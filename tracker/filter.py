@@ -318,7 +318,7 @@ def _any(flag, batch_axis: str | None):
 def _frame_keys(key, frame):
     """The step's three keys, ``fold_in(key, 3 frame + i)`` for i = 0, 1, 2, from one threefry
     call: a ``fold_in`` then a ``split`` would be two, and on XLA:CPU each is a loop of small
-    kernels that costs about as much as a GP mean of the particles."""
+    kernels (5 iterations in the compiled program)."""
     data = 3 * frame.astype(jnp.uint32) + jnp.arange(3, dtype=jnp.uint32)
     keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, data)
     return keys[0], keys[1], keys[2]

@@ -252,13 +252,19 @@ def interleaved_times(timers: dict[str, Any], rounds: int, *, min_seconds: float
     """
     names = list(timers)
     out: dict[str, list[float]] = {n: [] for n in names}
-    limit = max(rounds, max_rounds if max_rounds is not None else rounds)
-    r = 0
-    while r < rounds or (sum(map(sum, out.values())) < min_seconds and r + 2 <= limit):
-        for _ in range(1 if r < rounds else 2):
-            for n in (names if r % 2 == 0 else names[::-1]):
-                out[n].append(float(timers[n]()))
-            r += 1
+
+    def one_round(r: int) -> None:
+        for n in (names if r % 2 == 0 else names[::-1]):
+            out[n].append(float(timers[n]()))
+
+    for r in range(rounds):
+        one_round(r)
+    limit = rounds if max_rounds is None else max(rounds, max_rounds)
+    r = rounds
+    while sum(map(sum, out.values())) < min_seconds and r + 2 <= limit:
+        one_round(r)
+        one_round(r + 1)
+        r += 2
     return out
 
 

@@ -298,8 +298,7 @@ def mean_gp(posterior, dtype=jnp.float32, *, points: int | None = None,
     if "rbf" in kernel:
         inv_ell2 = math.exp(-2.0 * p["rbf"]["log_lengthscale"])
         if points is not None or tolerance is not None:
-            X_rbf, alpha_rbf = _rbf_subset(X, alpha, math.exp(p["rbf"]["log_variance"]),
-                                           inv_ell2, points, tolerance, probes)
+            X_rbf, alpha_rbf = _rbf_subset(X, alpha, p["rbf"], points, tolerance, probes)
         X_scaled = X_rbf * inv_ell2
         rbf_scale = 0.5 * inv_ell2
         log_scale = p["rbf"]["log_variance"] - rbf_scale * np.sum(X_rbf * X_rbf, axis=1)
@@ -308,21 +307,26 @@ def mean_gp(posterior, dtype=jnp.float32, *, points: int | None = None,
                   cast(linear_weights), cast(alpha_rbf), cast(np.asarray(posterior.y_mean)))
 
 
-def _rbf_subset(X, alpha, s2, inv_ell2, points, tolerance, probes):
-    """The subset and weights of :func:`mean_gp` (float64 numpy)."""
+def _rbf_subset(X, alpha, rbf_params, points, tolerance, probes):
+    """The subset and weights of :func:`mean_gp` (float64 numpy; ``rbf_params``: the RBF
+    part's log hyperparameters)."""
     import numpy as np
 
-    def k(A, B):  # no (len(A), len(B), q) difference array: the training sets can be large
-        d2 = np.sum(A * A, axis=1)[:, None] + np.sum(B * B, axis=1)[None, :] - 2.0 * A @ B.T
-        return s2 * np.exp(-0.5 * inv_ell2 * np.maximum(d2, 0.0))
+    from gpdm_jax.kernels import rbf  # float64: importing gpdm_jax turns on jax_enable_x64
+
+    def k(A, B):
+        return np.asarray(rbf(A, B, rbf_params["log_lengthscale"], rbf_params["log_variance"]))
 
     n = len(X)
+    s2 = math.exp(rbf_params["log_variance"])
     probes = np.zeros((0, X.shape[1])) if probes is None else np.asarray(probes, np.float64)
     fit_at = np.concatenate([X, probes[0::2]])
     check = probes[1::2] if len(probes) >= 2 else X
     target = k(fit_at, X) @ alpha
-    exact = k(check, X) @ alpha
-    tol = None if tolerance is None else tolerance * float(np.mean(np.std(exact, axis=0)))
+    tol = exact = None
+    if tolerance is not None:
+        exact = k(check, X) @ alpha
+        tol = tolerance * float(np.mean(np.std(exact, axis=0)))
     limit = n if points is None else min(int(points), n)
     sizes = [limit] if tolerance is None else (
         [m for m in _SUBSET_SIZES if m < limit] + [limit])

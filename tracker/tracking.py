@@ -322,7 +322,8 @@ def descriptor_params_of(model: Model):
     return DescriptorParams(**kw)
 
 
-def make_params(model: Model, params: TrackingParams) -> dict:
+def make_params(model: Model, params: TrackingParams, *, probes: np.ndarray | None = None
+                ) -> dict:
     """The model's arrays for the filter, with ``nu``, ``w`` and the noise levels set from the
     training data.
 
@@ -332,7 +333,8 @@ def make_params(model: Model, params: TrackingParams) -> dict:
     the nearest training descriptor at least :data:`NEAR_GAP` frames away (how far a similar
     pose of another moment lies: consecutive frames are near-duplicates); for the seed's
     ``"variance"`` term it is the median observation variance one typical step away from the
-    training points.
+    training points. ``probes``: :func:`gp_probes` of ``model`` and ``params``, if the caller
+    has them.
     """
     X = np.asarray(model.gpdm.latent)
     s2, keep = _latent_steps(model)
@@ -372,7 +374,7 @@ def make_params(model: Model, params: TrackingParams) -> dict:
         "obs_var": variance_gp(model.gpdm.observation),  # float64: the seed's variance term
         # Per-frame means in float32 (tracker._kernels.MeanGP).
         "dyn32": mean_gp(model.gpdm.dynamics, tolerance=params.gp_tolerance,
-                         probes=gp_probes(model, params)),
+                         probes=gp_probes(model, params) if probes is None else probes),
         "backmap32": mean_gp(model.backmap),
         "train_V32": train_V32,
         "train_V32_sq": train_sq,
@@ -456,9 +458,7 @@ def neighbour_poses(model: Model) -> np.ndarray:
     X = np.asarray(model.gpdm.latent, np.float64)
     Z = backmap_targets(model.pose_gp)  # (n_frames, k): the pose GP was fitted on (X, Z)
     rows = backmap_targets(model.backmap)
-    d2 = (np.sum(rows * rows, axis=1)[:, None] - 2.0 * rows @ X.T
-          + np.sum(X * X, axis=1)[None, :])
-    return Z[np.argmin(d2, axis=1)]
+    return Z[np.argmin(_neighbour_d2(rows, X, None), axis=1)]
 
 
 def backmap_targets(posterior) -> np.ndarray:
@@ -598,7 +598,8 @@ class VolumeTracker:
 
     def __post_init__(self) -> None:
         dp = descriptor_params_of(self.model)
-        arrays = make_params(self.model, self.params)
+        probes = gp_probes(self.model, self.params)  # where both GP means are fitted
+        arrays = make_params(self.model, self.params, probes=probes)
         vm = GPDMVolumeModel(
             nz=dp.nz, na=dp.na, nr=dp.nr, psi_offsets=self.params.psi_offsets(),
             n_particles=self.params.n_particles, n_search=self.params.n_search,
@@ -615,7 +616,7 @@ class VolumeTracker:
         pca = self.model.pose_pca
         object.__setattr__(self, "_pose_args", _PoseArgs(
             self.model.pose_gp, mean_gp(self.model.pose_gp, tolerance=self.params.gp_tolerance,
-                                        probes=gp_probes(self.model, self.params)),
+                                        probes=probes),
             jnp.asarray(pca.mean, jnp.float64),
             jnp.asarray(pca.components, jnp.float64),
             average=self.params.pose_estimate == "particles",

@@ -393,18 +393,16 @@ def test_neighbour_pose_blend_in_the_step():
 
 @pytest.mark.parametrize("n_search", [16, 32, 64, 24])
 def test_rotated_grid_is_the_grid_rotated(n_search):
-    """The whole-circle grid's descriptors from r fractional rotations and azimuth moves equal
-    the direct rotation of every heading (24 headings are not a multiple of the 16 azimuth
-    bins: rotated directly)."""
+    """The whole-circle grid's descriptors from r fractional rotations and azimuth moves are
+    the direct rotation of every heading, to the last bit (24 headings are not a multiple of
+    the 16 azimuth bins: rotated directly)."""
     from dataclasses import replace
 
     vm = replace(toy_tracker().filter.model, n_search=n_search)
     for phase, psi in ((1.3, 0.7), (4.0, -2.2)):
         obs, _ = observation_from_descriptor(toy_descriptor(phase, psi))
         direct = np.asarray(vm.rotated(obs, vm.grid()))
-        # One voxel more or less in a bin at most (a voxel on a fraction boundary).
-        np.testing.assert_allclose(np.asarray(vm.rotated_grid(obs)), direct, rtol=0,
-                                   atol=1.01 / float(obs.n))
+        np.testing.assert_array_equal(np.asarray(vm.rotated_grid(obs)), direct)
         # ... and the grid's rotations agree with descriptor.rotate, the reference.
         ref = rotate(toy_descriptor(phase, psi), [-float(g) for g in np.asarray(vm.grid())])
         np.testing.assert_allclose(direct, ref, atol=1.01 / float(obs.n))

@@ -46,9 +46,12 @@ DPARAMS = DescriptorParams(5, 16, 2, capacity=8192)
 #: training frames (12 degrees of phase apart) are too sparse for the default soft
 #: neighbours, with which the heading lagged the turn (median error 4-71 degrees over seeds
 #: and neighbour_floor 0.5-4, against 7-10 with the GP; measured). Their formula is checked in
-#: test_log_likelihood_is_eq4, and the demo's tests track with them.
+#: test_log_likelihood_is_eq4, and the demo's tests track with them. The GP means are exact
+#: (``gp_tolerance=None``), as they were when the toy's figures in these tests were measured;
+#: the subsets are tested in test_kernels.py, and the demo's and bench's tests track with them.
 PARAMS = TrackingParams(n_particles=64, n_psi=16, n_search=16, heading_search="window",
-                        nu_scale=1.0, w_scale=1.0, dynamics_noise=0.5, back_mapping="gp")
+                        nu_scale=1.0, w_scale=1.0, dynamics_noise=0.5, back_mapping="gp",
+                        gp_tolerance=None)
 
 _U = np.random.default_rng(0)
 _U_TORSO, _U_ARMS, _U_LEGS, _U_BELLY = (_U.random((1600, 2)), _U.random((2, 500)),

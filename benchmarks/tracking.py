@@ -21,10 +21,12 @@ Run by hand (never in the tests)::
                                   [--quick] [--out DIR]
 
 Prints a table and with ``--out`` writes ``tracking.json`` (``tracking_single_thread.json``
-with ``--single-thread``, which pins XLA to one thread: on a loaded 2-core machine the small
-per-frame programs run faster without XLA's thread pool). Wall-clock figures depend on the
-machine's load: process CPU time (all threads) is reported beside them, with the CPU count,
-load average, XLA flags (default: XLA's own multi-threading) and device.
+with ``--single-thread``: volpose's XLA flags, ``tracker.runtime.DEFAULT_XLA_FLAGS``, and the
+process kept to one core, ``configure_cpu(cores=1)``, so XLA's thread pool has one thread, on
+the caller's core: on the 2-core VM the small per-frame programs then run without hand-overs
+between cores). Wall-clock figures depend on the machine's load: process CPU time (all
+threads) is reported beside them, with the CPUs available, load average, XLA flags (default:
+XLA's own multi-threading) and device.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from tracker.runtime import DEFAULT_XLA_FLAGS
 
 N_TRAIN = 350
 # volpose's CPU flags (tracker/runtime.py), read by XLA when JAX starts.
-SINGLE_THREAD_FLAGS = f"{DEFAULT_XLA_FLAGS} intra_op_parallelism_threads=1"
+SINGLE_THREAD_FLAGS = DEFAULT_XLA_FLAGS
 PERIOD = 70.0
 
 
@@ -402,7 +404,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iters", type=int, default=30, help="fit budget (without --model)")
     ap.add_argument("--save-model", type=Path, default=None, help="save the fitted model here")
     ap.add_argument("--quick", action="store_true", help="60 frames, 2 sequences, 3 numpy frames")
-    ap.add_argument("--single-thread", action="store_true", help="pin XLA to one thread")
+    ap.add_argument("--single-thread", action="store_true",
+                    help="volpose's XLA flags, and the process (XLA's pool with it) kept to "
+                    "one core")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--async-dispatch", action="store_true",
                     help="keep JAX's asynchronous CPU dispatch (default: synchronous, as the "
@@ -416,7 +420,8 @@ def main(argv: list[str] | None = None) -> int:
                                    + SINGLE_THREAD_FLAGS).strip()
     from tracker.runtime import configure_cpu
 
-    configure_cpu(single_thread=False, async_dispatch=args.async_dispatch)
+    configure_cpu(single_thread=False, async_dispatch=args.async_dispatch,
+                  cores=1 if args.single_thread else None)
     if args.quick:
         args.frames, args.sequences, args.numpy_frames = 60, 2, 3
     r = run(args.model, args.particles, args.psi, args.frames, args.sequences,

@@ -24,17 +24,46 @@ command does so before anything else; from Python, call it before the first JAX 
   benchmarks.tracking --async-dispatch`` runs the shipped benchmark the old way). Read when
   JAX creates its CPU client (the first computation).
 
-With the single thread goes a third flag, ``--xla_cpu_copy_insertion_use_region_analysis=true``:
-XLA then proves more of the buffers a ``while`` loop (a ``lax.scan`` over frames, a binary
-search, a threefry loop) carries from one iteration to the next free to update in place, so it
-inserts fewer copies. volpose's batch tracking step ran 443 -> 388 kernels per frame (the
-optimised program of ``VolumeTracker.run_batch``, 125 -> 93 copies), and the scans of the
-seed's and volpose's trackers 7-12% faster (two alternating processes each, load about 1).
+With the single thread go two more flags:
+
+- ``--xla_cpu_copy_insertion_use_region_analysis=true``: XLA then proves more of the buffers
+  a ``while`` loop (a ``lax.scan`` over frames, a binary search, a threefry loop) carries from
+  one iteration to the next free to update in place, so it inserts fewer copies. volpose's
+  batch tracking step ran 443 -> 388 kernels per frame (the optimised program of
+  ``VolumeTracker.run_batch``, 125 -> 93 copies), and the scans of the seed's and volpose's
+  trackers 7-12% faster (two alternating processes each, load about 1).
+- ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000``
+  (:data:`SMALL_LOOP_XLA_FLAG`): XLA:CPU compiles a ``while`` loop free of library calls (no
+  matrix product handed to a library, no sort, no scatter) into one kernel when its estimated
+  memory traffic is under the threshold, instead of running the body's kernels one by one
+  per iteration. Its default threshold left the rotation's binary searches (14 iterations of
+  about 8 kernels each) and the threefry loop of the propagation noise as loops of kernels.
+  With it the live tracking step ran 170 kernels per frame instead of 365 (the profile of
+  ``VolumeTracker.step``, 200 particles, 16 candidates), the binary searches' share fell
+  from about 214 to 83 us per frame and the noise's from 64 to 23 (profiled, one process
+  each, load about 1).
+
+One more setting is opt-in: **the cores** (``VOLPOSE_CPU_CORES=N`` or
+``configure_cpu(cores=N)``): the process keeps to the first ``N`` of the CPUs it may use,
+set before JAX starts, so XLA's pool has ``N`` threads on those cores. XLA:CPU hands a
+program's kernels to its pool's threads even with synchronous dispatch (a profile of the
+tracking step showed its kernels on two threads, switching about 3 times per frame), and on
+the 2-core VM a hand-over between cores cost more than one on the same core. The live
+tracking step (200 particles, volpose's flags, ``/tmp`` timing scripts not shipped) ran in
+0.37-0.76 ms per frame on one core against 0.59-1.37 ms on both, over 6 alternating pairs of
+processes (medians of the processes' medians 0.59 and 0.91 ms), and, before this release's
+other changes, in one process whose threads all moved between the settings every 300
+frames, 1.02-1.05 against 1.36-1.43 ms under load. One core suits a live
+tracker fed descriptors (``python -m benchmarks.tracking --single-thread`` measures it);
+``volpose track`` (carving on a second thread: 175 against 190-230 frames/s from silhouettes
+in memory, ``benchmarks.end_to_end``), training and batch work use every core, so it is not
+the default. It also compiles more slowly (the tracking benchmark's default step: 7.5-8.6
+against 3.9-4.8 s).
 
 Both can be overridden: a user's own ``XLA_FLAGS`` / ``OPENBLAS_NUM_THREADS`` are kept, and
 ``VOLPOSE_ASYNC_DISPATCH=1`` keeps JAX's asynchronous dispatch.
 
-A third, opt-in setting keeps compiled programs between runs: ``VOLPOSE_CACHE_DIR=DIR`` (or
+A further opt-in setting keeps compiled programs between runs: ``VOLPOSE_CACHE_DIR=DIR`` (or
 ``configure_cpu(cache_dir=DIR)``) turns on JAX's persistent compilation cache in ``DIR`` for
 programs that took at least :data:`CACHE_MIN_COMPILE_S` to compile. Every ``volpose`` run
 compiles the same tracking step, re-initialisation and GPDM solver again. Measured on the
@@ -51,21 +80,44 @@ import platform
 import sys
 from typing import Any
 
-__all__ = ["configure_cpu", "settings", "SINGLE_THREAD_XLA_FLAG", "COPY_XLA_FLAG",
-           "DEFAULT_XLA_FLAGS", "CACHE_MIN_COMPILE_S"]
+__all__ = ["configure_cpu", "settings", "restrict_cores", "SINGLE_THREAD_XLA_FLAG",
+           "COPY_XLA_FLAG", "SMALL_LOOP_XLA_FLAG", "DEFAULT_XLA_FLAGS", "CACHE_MIN_COMPILE_S"]
 
 #: The XLA flag that makes each CPU kernel run on the calling thread.
 SINGLE_THREAD_XLA_FLAG = "--xla_cpu_multi_thread_eigen=false"
 #: The XLA flag that lets loops update their carried buffers in place more often.
 COPY_XLA_FLAG = "--xla_cpu_copy_insertion_use_region_analysis=true"
-#: ``XLA_FLAGS`` unless the user set it: both of the above.
-DEFAULT_XLA_FLAGS = f"{SINGLE_THREAD_XLA_FLAG} {COPY_XLA_FLAG}"
+#: The XLA:CPU backend option that compiles small loops (binary searches, threefry) into one
+#: kernel each.
+SMALL_LOOP_XLA_FLAG = ("--xla_backend_extra_options="
+                       "xla_cpu_small_while_loop_byte_threshold=1000000000")
+#: ``XLA_FLAGS`` unless the user set it: all three of the above.
+DEFAULT_XLA_FLAGS = f"{SINGLE_THREAD_XLA_FLAG} {COPY_XLA_FLAG} {SMALL_LOOP_XLA_FLAG}"
 #: Programs that compile faster than this (seconds) are not written to the persistent cache.
 CACHE_MIN_COMPILE_S = 1.0
 
 
+def restrict_cores(n: int) -> list[int]:
+    """Keep the calling thread, and every thread it starts later, to the first ``n`` CPUs it
+    may use now; return them. Before JAX starts, that includes XLA's thread pool.
+
+    Raises ValueError if ``n`` is not between 1 and the CPUs available, or if the platform
+    cannot set a thread's CPU affinity.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        raise ValueError(f"{platform.system()} cannot keep a process to some cores "
+                         "(no sched_setaffinity); unset VOLPOSE_CPU_CORES")
+    allowed = sorted(os.sched_getaffinity(0))
+    if not 1 <= n <= len(allowed):
+        raise ValueError(f"cannot keep to {n} cores: {len(allowed)} are available "
+                         f"(CPUs {allowed}); set VOLPOSE_CPU_CORES between 1 and {len(allowed)}")
+    os.sched_setaffinity(0, allowed[:n])
+    return allowed[:n]
+
+
 def configure_cpu(*, single_thread: bool = True, async_dispatch: bool | None = None,
-                  cache_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+                  cache_dir: str | os.PathLike | None = None,
+                  cores: int | None = None) -> dict[str, Any]:
     """Apply volpose's CPU settings where it is still possible; return :func:`settings`.
 
     Parameters
@@ -80,7 +132,21 @@ def configure_cpu(*, single_thread: bool = True, async_dispatch: bool | None = N
         Keep compiled programs in this folder (JAX's persistent compilation cache); ``None``
         (default): the folder ``VOLPOSE_CACHE_DIR`` names, if it is set and not empty, else
         no cache.
+    cores : int, optional
+        Keep the process to this many cores (:func:`restrict_cores`); ``None`` (default): the
+        number ``VOLPOSE_CPU_CORES`` gives, if it is set and not empty, else every core. Only
+        before ``import jax`` (later XLA's pool already has its threads and size).
     """
+    if cores is None:
+        env = os.environ.get("VOLPOSE_CPU_CORES", "").strip()
+        if env:
+            try:
+                cores = int(env)
+            except ValueError:
+                raise ValueError(f"VOLPOSE_CPU_CORES={env!r} is not a whole number of cores; "
+                                 "set it to e.g. 1, or unset it") from None
+    if cores is not None and "jax" not in sys.modules:
+        restrict_cores(cores)
     if single_thread and "jax" not in sys.modules:
         os.environ.setdefault("XLA_FLAGS", DEFAULT_XLA_FLAGS)
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -119,7 +185,8 @@ def settings() -> dict[str, Any]:
     except OSError:  # pragma: no cover - not on every platform
         load = []
     threads = {k: os.environ[k] for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS",
-                                           "OPENBLAS_NUM_THREADS", "XLA_FLAGS")
+                                           "OPENBLAS_NUM_THREADS", "XLA_FLAGS",
+                                           "VOLPOSE_CPU_CORES")
                if k in os.environ}
     return {
         "node": platform.node(),

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
@@ -595,6 +596,7 @@ class VolumeTracker:
     params: TrackingParams = field(default_factory=TrackingParams)
     filter: ParticleFilter = field(init=False, repr=False)
     _pose_args: _PoseArgs = field(init=False, repr=False)
+    _live_step: Callable = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         dp = descriptor_params_of(self.model)
@@ -623,6 +625,10 @@ class VolumeTracker:
             samples=self.params.pose_samples,
             neighbour_weight=(self.params.neighbour_pose_weight
                               if _neighbour_pose(self.params) else 0.0)))
+        # The live step closes over this tracker's arrays: XLA compiles them in as constants
+        # (one program per tracker; see step).
+        object.__setattr__(self, "_live_step",
+                           jax.jit(partial(_step_body, self.filter, self._pose_args)))
 
     @property
     def latent_dim(self) -> int:
@@ -654,9 +660,21 @@ class VolumeTracker:
 
     def step(self, state: FilterState, observation: VolumeObservation, valid, key
              ) -> tuple[FilterState, FrameEstimate]:
-        """One frame, one jitted call: filter step and pose regression."""
+        """One frame, one jitted call: filter step and pose regression.
+
+        The program is this tracker's own, with the model's arrays compiled in as constants
+        (:meth:`run` and :meth:`run_batch` pass them as arguments, so one program serves
+        every tracker of the same shapes), so XLA may fold what depends on them alone, and a
+        call passes the state, frame, flag and key (14 arrays) instead of 60. Measured in one
+        process on the 2-core machine (the default tracker at 200 particles, 16 candidates, a
+        350-frame model; volpose's XLA flags; 10 rounds of 300 frames alternating with the
+        shared program, medians): 0.42 against 0.55 ms per frame with the process kept to one
+        core (``tracker.runtime.configure_cpu(cores=1)``), 1.01 against 1.14 ms on both;
+        faster in each of the 20 rounds (1.30x and 1.15x, medians of the round-by-round
+        ratios). The estimates agree to rounding (joint angles within 3e-7 rad on a frame).
+        """
         valid = valid if isinstance(valid, jax.Array) else np.asarray(bool(valid))
-        return _tracker_step(self.filter, self._pose_args, state, observation, valid, key)
+        return self._live_step(state, observation, valid, key)
 
     def run(self, observations: VolumeObservation, valid, key, state: FilterState | None = None
             ) -> tuple[FilterState, FrameEstimate]:
@@ -698,7 +716,8 @@ def _pose_jit(args, x):
 
 
 # The filter and the pose arguments are pytrees (arrays traced, the model static), so one
-# compiled program serves every tracker whose arrays have the same shapes.
+# compiled scan serves every tracker whose arrays have the same shapes (the live step binds
+# them instead: VolumeTracker.step).
 def _step_body(pf, pose_args, state, observation, valid, key, batch_axis=None):
     state, est = pf_mod._step(pf, state, observation, valid, key, batch_axis)
     q = pose_args.gp.X.shape[1]  # static: the pose GP's input dimension
@@ -712,9 +731,6 @@ def _step_body(pf, pose_args, state, observation, valid, key, batch_axis=None):
         return state, _frame(lambda x: angles, q, est)
     return state, _frame(
         lambda x: _angles(pose_args, _blend(pose_args, _latent_pose(pose_args, x), est)), q, est)
-
-
-_tracker_step = jax.jit(_step_body)
 
 
 def _scan(pf, pose_args, state, observations, valid, key, batch_axis=None):

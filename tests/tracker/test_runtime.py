@@ -17,15 +17,22 @@ s = configure_cpu()
 import jax.numpy as jnp
 from jax._src import xla_bridge
 jnp.ones(3).sum().block_until_ready()
+import os, threading
+pool = [t for t in os.listdir("/proc/self/task")
+        if open(f"/proc/self/task/{t}/comm").read().startswith("tf_XLAEigen")]
 print(json.dumps({"reported": s["async_dispatch"], "xla_flags": s["xla_flags"],
                   "openblas": s["thread_env"].get("OPENBLAS_NUM_THREADS"),
-                  "in_effect": bool(xla_bridge._CPU_ENABLE_ASYNC_DISPATCH.value)}))
+                  "in_effect": bool(xla_bridge._CPU_ENABLE_ASYNC_DISPATCH.value),
+                  "cores": s["cores_available"],
+                  "pool": [sorted(os.sched_getaffinity(int(t))) for t in pool],
+                  "main": sorted(os.sched_getaffinity(0))}))
 """
 
 
 def _run(**env) -> dict:
     base = {k: v for k, v in os.environ.items()
-            if k not in ("XLA_FLAGS", "OPENBLAS_NUM_THREADS", "VOLPOSE_ASYNC_DISPATCH")}
+            if k not in ("XLA_FLAGS", "OPENBLAS_NUM_THREADS", "VOLPOSE_ASYNC_DISPATCH",
+                         "VOLPOSE_CPU_CORES")}
     out = subprocess.run([sys.executable, "-c", SCRIPT], env={**base, **env},
                          capture_output=True, text=True, timeout=120, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -33,7 +40,8 @@ def _run(**env) -> dict:
 
 @pytest.mark.parametrize(("env", "want_async", "want_flags"), [
     ({}, False, "--xla_cpu_multi_thread_eigen=false "
-                "--xla_cpu_copy_insertion_use_region_analysis=true"),
+                "--xla_cpu_copy_insertion_use_region_analysis=true "
+                "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"),
     ({"VOLPOSE_ASYNC_DISPATCH": "1", "XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}, True,
      "--xla_cpu_enable_fast_math=false"),
 ])
@@ -42,6 +50,39 @@ def test_configure_cpu(env, want_async, want_flags):
     assert got["reported"] is want_async and got["in_effect"] is want_async
     assert got["xla_flags"] == want_flags  # a user's own flags are kept
     assert got["openblas"] == "1"
+    assert got["cores"] == len(os.sched_getaffinity(0))  # every core unless asked
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or not os.path.isdir("/proc/self/task"),
+                    reason="needs Linux CPU affinity")
+def test_cpu_cores_from_the_environment():
+    """VOLPOSE_CPU_CORES=1 keeps the process to one core before JAX starts: the calling thread
+    and XLA's pool threads (which it starts later) all run on the first available CPU, and
+    settings() reports one core."""
+    first = min(os.sched_getaffinity(0))
+    got = _run(VOLPOSE_CPU_CORES="1")
+    assert got["cores"] == 1 and got["main"] == [first]
+    assert got["pool"] and all(p == [first] for p in got["pool"])
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs CPU affinity")
+@pytest.mark.parametrize(("value", "words"), [("two", "whole number"), ("0", "between 1"),
+                                              ("4096", "between 1")])
+def test_cpu_cores_bad_values_name_the_variable(value, words, monkeypatch):
+    """A bad VOLPOSE_CPU_CORES is refused with the variable's name and the fix, before
+    anything is changed (JAX is imported in this process, so nothing would be applied)."""
+    from tracker.runtime import configure_cpu, restrict_cores
+
+    monkeypatch.setenv("VOLPOSE_CPU_CORES", value)
+    before = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    with pytest.raises(ValueError, match=words) as info:
+        if value == "two":
+            configure_cpu()
+        else:
+            restrict_cores(int(value))
+    assert "VOLPOSE_CPU_CORES" in str(info.value)
+    if before is not None:
+        assert os.sched_getaffinity(0) == before
 
 
 def test_configure_cpu_after_jax_started_changes_nothing():

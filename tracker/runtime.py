@@ -32,16 +32,20 @@ With the single thread go two more flags:
   batch tracking step ran 443 -> 388 kernels per frame (the optimised program of
   ``VolumeTracker.run_batch``, 125 -> 93 copies), and the scans of the seed's and volpose's
   trackers 7-12% faster (two alternating processes each, load about 1).
-- ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000``
+- ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=100000``
   (:data:`SMALL_LOOP_XLA_FLAG`): XLA:CPU compiles a ``while`` loop free of library calls (no
   matrix product handed to a library, no sort, no scatter) into one kernel when its estimated
-  memory traffic is under the threshold, instead of running the body's kernels one by one
-  per iteration. Its default threshold left the rotation's binary searches (14 iterations of
-  about 8 kernels each) and the threefry loop of the propagation noise as loops of kernels.
-  With it the live tracking step ran 170 kernels per frame instead of 365 (the profile of
-  ``VolumeTracker.step``, 200 particles, 16 candidates), the binary searches' share fell
-  from about 214 to 83 us per frame and the noise's from 64 to 23 (profiled, one process
-  each, load about 1).
+  memory traffic is under the threshold (bytes), instead of running the body's kernels one
+  by one per iteration. Without it the rotation's binary searches (14 iterations of about 8
+  kernels each) and the threefry loops of the random draws ran as loops of kernels. With it
+  the live tracking step ran 238 kernels per frame instead of 365 (profiles of
+  ``VolumeTracker.step``, 200 particles, 16 candidates, one process each): the 161-boundary
+  search and every threefry loop are single kernels; the searches' share fell from about 214
+  to 144 us per frame and the random draws' from 64 to 18. A larger threshold also takes in
+  the 2560-threshold search (170 kernels at ``1000000000``), but then the batched programs'
+  searches (6 sequences at once) ran slower as single kernels: ``VolumeTracker.run_batch``,
+  6 x 300 frames, 2088-2228 frames/s at ``1000000000`` and 2498-2857 at ``1000000`` against
+  2611-2859 without the option and 2877-2989 at ``100000`` (alternating processes).
 
 One more setting is opt-in: **the cores** (``VOLPOSE_CPU_CORES=N`` or
 ``configure_cpu(cores=N)``): the process keeps to the first ``N`` of the CPUs it may use,
@@ -49,16 +53,17 @@ set before JAX starts, so XLA's pool has ``N`` threads on those cores. XLA:CPU h
 program's kernels to its pool's threads even with synchronous dispatch (a profile of the
 tracking step showed its kernels on two threads, switching about 3 times per frame), and on
 the 2-core VM a hand-over between cores cost more than one on the same core. The live
-tracking step (200 particles, volpose's flags, ``/tmp`` timing scripts not shipped) ran in
-0.37-0.76 ms per frame on one core against 0.59-1.37 ms on both, over 6 alternating pairs of
-processes (medians of the processes' medians 0.59 and 0.91 ms), and, before this release's
-other changes, in one process whose threads all moved between the settings every 300
+tracking step (200 particles, volpose's flags with the small-loop threshold then at
+``1000000000``, timing scripts not shipped) ran in 0.37-0.76 ms per frame on one core
+against 0.59-1.37 ms on both, over 6 alternating pairs of processes (medians of the processes' medians
+0.59 and 0.91 ms), and, before this release's other changes, in one process whose threads all moved between the settings every 300
 frames, 1.02-1.05 against 1.36-1.43 ms under load. One core suits a live
 tracker fed descriptors (``python -m benchmarks.tracking --single-thread`` measures it);
 ``volpose track`` (carving on a second thread: 175 against 190-230 frames/s from silhouettes
 in memory, ``benchmarks.end_to_end``), training and batch work use every core, so it is not
-the default. It also compiles more slowly (the tracking benchmark's default step: 7.5-8.6
-against 3.9-4.8 s).
+the default. It also compiles more slowly (the tracking benchmark's default step: 6.2-8.6
+against 3.9-4.8 s). With this release's threshold the benchmark's default step ran at 2567
+frames/s on one core and 1460 on both, in consecutive runs.
 
 Both can be overridden: a user's own ``XLA_FLAGS`` / ``OPENBLAS_NUM_THREADS`` are kept, and
 ``VOLPOSE_ASYNC_DISPATCH=1`` keeps JAX's asynchronous dispatch.
@@ -90,7 +95,7 @@ COPY_XLA_FLAG = "--xla_cpu_copy_insertion_use_region_analysis=true"
 #: The XLA:CPU backend option that compiles small loops (binary searches, threefry) into one
 #: kernel each.
 SMALL_LOOP_XLA_FLAG = ("--xla_backend_extra_options="
-                       "xla_cpu_small_while_loop_byte_threshold=1000000000")
+                       "xla_cpu_small_while_loop_byte_threshold=100000")
 #: ``XLA_FLAGS`` unless the user set it: all three of the above.
 DEFAULT_XLA_FLAGS = f"{SINGLE_THREAD_XLA_FLAG} {COPY_XLA_FLAG} {SMALL_LOOP_XLA_FLAG}"
 #: Programs that compile faster than this (seconds) are not written to the persistent cache.

@@ -668,9 +668,9 @@ class VolumeTracker:
         call passes the state, frame, flag and key (14 arrays) instead of 60. Measured in one
         process on the 2-core machine (the default tracker at 200 particles, 16 candidates, a
         350-frame model; volpose's XLA flags; 10 rounds of 300 frames alternating with the
-        shared program, medians): 0.42 against 0.55 ms per frame with the process kept to one
-        core (``tracker.runtime.configure_cpu(cores=1)``), 1.01 against 1.14 ms on both;
-        faster in each of the 20 rounds (1.30x and 1.15x, medians of the round-by-round
+        shared program, medians): 0.42 against 0.56 ms per frame with the process kept to one
+        core (``tracker.runtime.configure_cpu(cores=1)``), 0.85 against 1.00 ms on both;
+        faster in 19 of the 20 rounds (1.30x and 1.17x, medians of the round-by-round
         ratios). The estimates agree to rounding (joint angles within 3e-7 rad on a frame).
         """
         valid = valid if isinstance(valid, jax.Array) else np.asarray(bool(valid))

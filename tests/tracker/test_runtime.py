@@ -41,7 +41,7 @@ def _run(**env) -> dict:
 @pytest.mark.parametrize(("env", "want_async", "want_flags"), [
     ({}, False, "--xla_cpu_multi_thread_eigen=false "
                 "--xla_cpu_copy_insertion_use_region_analysis=true "
-                "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"),
+                "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=100000"),
     ({"VOLPOSE_ASYNC_DISPATCH": "1", "XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}, True,
      "--xla_cpu_enable_fast_math=false"),
 ])

@@ -48,22 +48,22 @@ With the single thread go two more flags:
   2611-2859 without the option and 2877-2989 at ``100000`` (alternating processes).
 
 One more setting is opt-in: **the cores** (``VOLPOSE_CPU_CORES=N`` or
-``configure_cpu(cores=N)``): the process keeps to the first ``N`` of the CPUs it may use,
-set before JAX starts, so XLA's pool has ``N`` threads on those cores. XLA:CPU hands a
-program's kernels to its pool's threads even with synchronous dispatch (a profile of the
-tracking step showed its kernels on two threads, switching about 3 times per frame), and on
-the 2-core VM a hand-over between cores cost more than one on the same core. The live
-tracking step (200 particles, volpose's flags with the small-loop threshold then at
-``1000000000``, timing scripts not shipped) ran in 0.37-0.76 ms per frame on one core
-against 0.59-1.37 ms on both, over 6 alternating pairs of processes (medians of the processes' medians
-0.59 and 0.91 ms), and, before this release's other changes, in one process whose threads all moved between the settings every 300
-frames, 1.02-1.05 against 1.36-1.43 ms under load. One core suits a live
+``configure_cpu(cores=N)``): the process keeps to the first ``N`` of the CPUs it may use, set
+before JAX starts, so XLA's pool has ``N`` threads on those cores. XLA:CPU hands a program's
+kernels to its pool's threads even with synchronous dispatch (a profile of the tracking step
+showed its kernels on two threads, switching about 3 times per frame), and on the 2-core VM a
+hand-over between cores cost more than one on the same core. The live tracking step (200
+particles, volpose's flags with the small-loop threshold then at ``1000000000``, timing scripts
+not shipped) ran in 0.37-0.76 ms per frame on one core against 0.59-1.37 ms on both, over 6
+alternating pairs of processes (medians of the processes' medians 0.59 and 0.91 ms), and,
+before this release's other changes, in one process whose threads all moved between the
+settings every 300 frames, 1.02-1.05 against 1.36-1.43 ms under load. One core suits a live
 tracker fed descriptors (``python -m benchmarks.tracking --single-thread`` measures it);
-``volpose track`` (carving on a second thread: 175 against 190-230 frames/s from silhouettes
-in memory, ``benchmarks.end_to_end``), training and batch work use every core, so it is not
-the default. It also compiles more slowly (the tracking benchmark's default step: 6.2-8.6
-against 3.9-4.8 s). With this release's threshold the benchmark's default step ran at 2567
-frames/s on one core and 1460 on both, in consecutive runs.
+``volpose track`` (carving on a second thread: 175 against 190-230 frames/s from silhouettes in
+memory, ``benchmarks.end_to_end``), training and batch work use every core, so it is not the
+default. It also compiles more slowly (the tracking benchmark's default step: 6.2-8.6 against
+3.9-4.8 s). With this release's threshold the benchmark's default step ran at 2567 frames/s on
+one core and 1460 on both, in consecutive runs.
 
 Both can be overridden: a user's own ``XLA_FLAGS`` / ``OPENBLAS_NUM_THREADS`` are kept, and
 ``VOLPOSE_ASYNC_DISPATCH=1`` keeps JAX's asynchronous dispatch.

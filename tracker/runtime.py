@@ -59,11 +59,12 @@ alternating pairs of processes (medians of the processes' medians 0.59 and 0.91 
 before this release's other changes, in one process whose threads all moved between the
 settings every 300 frames, 1.02-1.05 against 1.36-1.43 ms under load. One core suits a live
 tracker fed descriptors (``python -m benchmarks.tracking --single-thread`` measures it);
-``volpose track`` (carving on a second thread: 175 against 190-230 frames/s from silhouettes in
-memory, ``benchmarks.end_to_end``), training and batch work use every core, so it is not the
-default. It also compiles more slowly (the tracking benchmark's default step: 6.2-8.6 against
-3.9-4.8 s). With this release's threshold the benchmark's default step ran at 2567 frames/s on
-one core and 1460 on both, in consecutive runs.
+``volpose track`` (carving on a second thread, PNG decoding on a pool;
+``benchmarks.end_to_end`` at this release's threshold: 208 against 255 frames/s from
+silhouettes in memory, pipelined, and 49 against 87 from disk), training and batch work use
+every core, so it is not the default. It also compiles more slowly (the tracking benchmark's
+default step: 6.2-8.6 against 3.9-4.8 s). With this release's threshold the benchmark's default
+step ran at 2567 frames/s on one core and 1460 on both, in consecutive runs.
 
 Both can be overridden: a user's own ``XLA_FLAGS`` / ``OPENBLAS_NUM_THREADS`` are kept, and
 ``VOLPOSE_ASYNC_DISPATCH=1`` keeps JAX's asynchronous dispatch.

@@ -188,7 +188,8 @@ def _table(r: dict) -> str:
         f"wall (target {r['target_fps']:.0f}: {'met' if r['meets_target'] else 'NOT met'})",
         f"decoding the {c['cameras']} PNGs of a frame alone: {d['cpu_ms']:.1f} ms CPU, "
         f"{d['wall_ms']:.1f} ms wall on the decoding pool (from disk, at most "
-        f"{2e3 / d['cpu_ms']:.0f} frames/s on 2 cores for decoding alone)",
+        f"{m['cores_available'] * 1e3 / d['cpu_ms']:.0f} frames/s on "
+        f"{m['cores_available']} core(s) for decoding alone)",
         f"compile (first frame, cold pass) {r['compile_s']:.2f} s; carving alone "
         f"{r['carve_alone_ms']:.2f} ms/frame, in batches of 8 "
         f"{r['carve_batch8_ms_per_frame']:.2f} ms/frame (capacities {r['carve_caps']}); "

@@ -17,15 +17,17 @@ s = configure_cpu()
 import jax.numpy as jnp
 from jax._src import xla_bridge
 jnp.ones(3).sum().block_until_ready()
-import os, threading
+import os
+# XLA's pool threads and every thread's CPUs, where the platform tells (Linux).
+linux = os.path.isdir("/proc/self/task") and hasattr(os, "sched_getaffinity")
 pool = [t for t in os.listdir("/proc/self/task")
-        if open(f"/proc/self/task/{t}/comm").read().startswith("tf_XLAEigen")]
+        if open(f"/proc/self/task/{t}/comm").read().startswith("tf_XLAEigen")] if linux else []
 print(json.dumps({"reported": s["async_dispatch"], "xla_flags": s["xla_flags"],
                   "openblas": s["thread_env"].get("OPENBLAS_NUM_THREADS"),
                   "in_effect": bool(xla_bridge._CPU_ENABLE_ASYNC_DISPATCH.value),
                   "cores": s["cores_available"],
                   "pool": [sorted(os.sched_getaffinity(int(t))) for t in pool],
-                  "main": sorted(os.sched_getaffinity(0))}))
+                  "main": sorted(os.sched_getaffinity(0)) if linux else None}))
 """
 
 
@@ -50,7 +52,8 @@ def test_configure_cpu(env, want_async, want_flags):
     assert got["reported"] is want_async and got["in_effect"] is want_async
     assert got["xla_flags"] == want_flags  # a user's own flags are kept
     assert got["openblas"] == "1"
-    assert got["cores"] == len(os.sched_getaffinity(0))  # every core unless asked
+    if hasattr(os, "sched_getaffinity"):
+        assert got["cores"] == len(os.sched_getaffinity(0))  # every core unless asked
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or not os.path.isdir("/proc/self/task"),

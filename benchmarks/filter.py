@@ -27,8 +27,8 @@ Run by hand (never in the tests)::
 It prints a table and, with ``--out``, writes ``filter.json`` there. Wall-clock figures depend on
 the machine's load; the process CPU time per frame (all threads) is reported beside them, with
 the CPU count, load average, XLA threading flags and JAX device. ``--single-thread``: volpose's
-XLA flags and the process kept to one core (``tracker.runtime.configure_cpu(cores=1)``, before
-JAX is imported).
+CPU settings with the process kept to one core (``tracker.runtime.configure_cpu(cores=1)``,
+before JAX is imported: its XLA flags unless ``XLA_FLAGS`` is set, synchronous dispatch).
 """
 
 from __future__ import annotations
@@ -44,15 +44,12 @@ import numpy as np
 
 from benchmarks._context import machine_info
 from benchmarks._report import write_json
-from tracker.runtime import DEFAULT_XLA_FLAGS
 
 N_LATENT = 6
 DESCRIPTOR_SHAPE = (5, 16, 2)  # (nz, na, nr): the azimuth axis is axis 1
 N_FEATURES = int(np.prod(DESCRIPTOR_SHAPE))
 N_PSI = DESCRIPTOR_SHAPE[1]
 N_INDUCING = 350
-# volpose's CPU flags (tracker/runtime.py), read by XLA when JAX starts.
-SINGLE_THREAD_FLAGS = DEFAULT_XLA_FLAGS
 
 
 # --- the toy model's arrays (numpy, float32) -------------------------------------------------
@@ -342,8 +339,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sequences", type=int, default=6, help="sequences for scan + vmap")
     ap.add_argument("--numpy-frames", type=int, default=30, help="frames of the numpy loop")
     ap.add_argument("--single-thread", action="store_true",
-                    help="volpose's XLA flags, and the process (XLA's pool with it) kept to "
-                    "one core")
+                    help="volpose's CPU settings (tracker.runtime.configure_cpu) with the "
+                    "process, XLA's pool with it, kept to one core")
     ap.add_argument("--quick", action="store_true", help="60 frames, 2 sequences, 5 numpy frames")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="folder for filter.json")
@@ -351,11 +348,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.single_thread:
         if "jax" in sys.modules:
             raise SystemExit("--single-thread must be set before JAX is imported")
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " "
-                                   + SINGLE_THREAD_FLAGS).strip()
-        from tracker.runtime import restrict_cores
+        from tracker.runtime import configure_cpu
 
-        restrict_cores(1)
+        configure_cpu(cores=1)
     if args.quick:
         args.frames, args.sequences, args.numpy_frames = 60, 2, 5
     result = run(args.particles, args.frames, args.sequences, args.numpy_frames, args.seed)

@@ -21,9 +21,9 @@ Run by hand (never in the tests)::
                                   [--quick] [--out DIR]
 
 Prints a table and with ``--out`` writes ``tracking.json`` (``tracking_single_thread.json``
-with ``--single-thread``: volpose's XLA flags, ``tracker.runtime.DEFAULT_XLA_FLAGS``, and the
-process kept to one core, ``configure_cpu(cores=1)``, so XLA's thread pool has one thread, on
-the caller's core: on the 2-core VM the small per-frame programs then run without hand-overs
+with ``--single-thread``: volpose's CPU settings, ``tracker.runtime.configure_cpu(cores=1)``
+(its XLA flags unless ``XLA_FLAGS`` is set), so XLA's thread pool has one thread, on the
+caller's core: on the 2-core VM the small per-frame programs then run without hand-overs
 between cores). Wall-clock figures depend on the machine's load: process CPU time (all
 threads) is reported beside them, with the CPUs available, load average, XLA flags (default:
 XLA's own multi-threading) and device.
@@ -43,11 +43,8 @@ import numpy as np
 
 from benchmarks._context import machine_info
 from benchmarks._report import write_json
-from tracker.runtime import DEFAULT_XLA_FLAGS
 
 N_TRAIN = 350
-# volpose's CPU flags (tracker/runtime.py), read by XLA when JAX starts.
-SINGLE_THREAD_FLAGS = DEFAULT_XLA_FLAGS
 PERIOD = 70.0
 
 
@@ -405,22 +402,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--save-model", type=Path, default=None, help="save the fitted model here")
     ap.add_argument("--quick", action="store_true", help="60 frames, 2 sequences, 3 numpy frames")
     ap.add_argument("--single-thread", action="store_true",
-                    help="volpose's XLA flags, and the process (XLA's pool with it) kept to "
-                    "one core")
+                    help="volpose's CPU settings (tracker.runtime.configure_cpu) with the "
+                    "process, XLA's pool with it, kept to one core")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--async-dispatch", action="store_true",
                     help="keep JAX's asynchronous CPU dispatch (default: synchronous, as the "
                     "volpose command runs; tracker/runtime.py)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
-    if args.single_thread:
-        if "jax" in sys.modules:
-            raise SystemExit("--single-thread must be set before JAX is imported")
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " "
-                                   + SINGLE_THREAD_FLAGS).strip()
+    if args.single_thread and "jax" in sys.modules:
+        raise SystemExit("--single-thread must be set before JAX is imported")
     from tracker.runtime import configure_cpu
 
-    configure_cpu(single_thread=False, async_dispatch=args.async_dispatch,
+    configure_cpu(single_thread=args.single_thread, async_dispatch=args.async_dispatch,
                   cores=1 if args.single_thread else None)
     if args.quick:
         args.frames, args.sequences, args.numpy_frames = 60, 2, 3

@@ -39,7 +39,9 @@ With the single thread go two more flags:
   by one per iteration. Without it the rotation's binary searches (14 iterations of about 8
   kernels each) and the threefry loops of the random draws ran as loops of kernels. With it
   the live tracking step ran 238 kernels per frame instead of 365 (profiles of
-  ``VolumeTracker.step``, 200 particles, 16 candidates, one process each): the 161-boundary
+  ``VolumeTracker.step``, 200 particles, 16 candidates, one process each, scripts not
+  shipped; the 365 before the step had its own program, which changed the count little: 170
+  against 168 at ``1000000000``): the 161-boundary
   search and every threefry loop are single kernels; the searches' share fell from about 214
   to 144 us per frame and the random draws' from 64 to 18. A larger threshold also takes in
   the 2560-threshold search (170 kernels at ``1000000000``), but then the batched programs'

@@ -9,12 +9,13 @@ the *same* captures and the *same* descriptors, and nothing is computed twice in
 - :meth:`Context.model` trains a model with :func:`tracker.training.train` (cached per capture
   and settings for the run; models are never reused across runs, so a change of volpose's
   training defaults shows in the next run);
-- :meth:`Context.test_sets` carves each test frame once (:func:`carve.hull.carve`) and
-  describes it with every descriptor setting asked for (:func:`descriptor.describe`), giving
-  the tracker's observations (:func:`tracker.tracking.observation_from_descriptor`), the hull
-  centroids and the ground truth.
+- :meth:`Context.test_sets` carves and describes each test capture once per carving setting
+  (:func:`descriptor.sequence.capture_frames`), for every descriptor setting asked for, giving
+  the tracker's observations (:func:`tracker.volume_model.observation_from_descriptor`), the
+  hull centroids and the ground truth.
 
-Every file is written atomically (temporary name, then ``os.replace``).
+The run's stage times are a :class:`tracker.clock.StageClock` (``ctx.clock``); every file is
+written atomically (:func:`carve.files.atomic_text`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,7 +31,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CaptureSpec", "TestSet", "Context", "machine_info", "atomic_text", "load_average"]
+from carve.files import atomic_text
+from tracker.clock import StageClock
+
+__all__ = ["CaptureSpec", "TestSet", "Context", "machine_info", "load_average", "xla_threads",
+           "load_text", "descriptor_key", "resolve_training"]
 
 #: Version of the capture specification files (``DIR/captures/<name>.spec.json``).
 SPEC_VERSION = 1
@@ -116,6 +122,7 @@ class TestSet:
 
 
 def load_average() -> list[float]:
+    """The 1, 5 and 15 minute load averages (empty where the platform has none)."""
     try:
         return [round(v, 2) for v in os.getloadavg()]
     except OSError:  # pragma: no cover - not on every platform
@@ -132,16 +139,15 @@ def machine_info() -> dict[str, Any]:
     return {**s, "cpu_count": s["cores"], "device": s["jax_devices"][0], "jax": s["jax_version"]}
 
 
-def atomic_text(path: Path, text: str) -> Path:
-    """:func:`tracker.output.atomic_text`, creating the folder first."""
-    from tracker.output import atomic_text as write
-
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    return write(path, text)
+def xla_threads(machine: dict[str, Any]) -> str:
+    """The XLA thread setting of a :func:`machine_info` record, for a table's header."""
+    flags = machine["xla_flags"]
+    return f"XLA_FLAGS={flags}" if flags else "XLA's default thread pools (all cores)"
 
 
-def _dparams_key(dp) -> tuple:
-    return (dp.nz, dp.na, dp.nr, dp.r_max, dp.radius_edges, dp.capacity)
+def load_text(values: Sequence[float]) -> str:
+    """The 1-minute figure of a :func:`load_average` record ("n/a" where there is none)."""
+    return f"{values[0]:.1f}" if values else "n/a"
 
 
 @dataclass
@@ -156,17 +162,26 @@ class Context:
         Seeds the simulator, the fits and the trackers.
     progress : bool
         Progress bars and one line per stage on stdout.
+    log : callable
+        Where the lines go (default ``print``; nothing without ``progress``).
+
+    Attributes
+    ----------
+    clock : tracker.clock.StageClock
+        The run's stage times (``ctx.clock.record(name, t0)``, ``ctx.clock.stages``).
+    reused, synthesised : list of str
+        Captures found complete, and captures simulated.
+    checkpoint : callable or None
+        Called with (suite, partial document) as a suite finishes a part (bench writes it).
     """
 
     out: Path
     seed: int = 0
     progress: bool = True
     log: Callable[[str], None] = print
-    start: float = field(default_factory=time.perf_counter)
-    stages: list[tuple[str, float]] = field(default_factory=list)
+    clock: StageClock = field(init=False)
     reused: list[str] = field(default_factory=list)
     synthesised: list[str] = field(default_factory=list)
-    #: Called with (suite, partial document) as a suite finishes a part (bench writes it).
     checkpoint: Callable[[str, dict], None] | None = None
     _models: dict = field(default_factory=dict, repr=False)
     _tests: dict = field(default_factory=dict, repr=False)
@@ -174,16 +189,7 @@ class Context:
     def __post_init__(self) -> None:
         if not self.progress:
             self.log = lambda _msg: None
-
-    def stage(self, name: str, t0: float) -> float:
-        """Record a stage that started at ``t0`` (``time.perf_counter``) and print it."""
-        seconds = time.perf_counter() - t0
-        self.stages.append((name, seconds))
-        self.log(f"[bench {self.elapsed():6.1f} s] {name}: {seconds:.1f} s")
-        return seconds
-
-    def elapsed(self) -> float:
-        return time.perf_counter() - self.start
+        self.clock = StageClock("bench", log=self.log)
 
     # -- captures ---------------------------------------------------------------------------
 
@@ -214,7 +220,7 @@ class Context:
                              f"{spec.frames[0]}:{spec.frames[1]}?")
         atomic_text(spec_path, json.dumps(spec.to_json(), indent=1) + "\n")
         self.synthesised.append(spec.name)
-        self.stage(f"synthesise {spec.name} ({spec.n_frames} frames)", t0)
+        self.clock.record(f"synthesise {spec.name} ({spec.n_frames} frames)", t0)
         return path
 
     @staticmethod
@@ -238,8 +244,11 @@ class Context:
               augment: int | None = None):
         """Train (or return this run's already trained) model on one capture.
 
-        ``bins`` / ``latent_dim`` / ``augment`` None: :func:`tracker.training.train`'s own
-        defaults (``augment`` only where ``train`` has that option).
+        ``voxel``: :attr:`carve.hull.CarvingParams.voxel`; ``max_iters``: the GPDM budget
+        (:attr:`tracker.params.TrainingParams.evaluations`); ``bins`` / ``latent_dim`` /
+        ``augment`` None: volpose's defaults (:func:`resolve_training`). The budgets of a bench
+        run are small on purpose: a fit that ends on its budget is said in the stage's line,
+        not raised (:class:`tracker.training.NotConvergedWarning`).
 
         Returns
         -------
@@ -247,19 +256,31 @@ class Context:
         train_s : float
             Wall seconds of the training call (0 when the model was already trained).
         """
-        from tracker.training import train
+        from carve.hull import CarvingParams
+        from descriptor.cylindrical import DescriptorParams
+        from tracker.params import TrainingParams
+        from tracker.training import NotConvergedWarning, train
 
         kw = resolve_training(bins, latent_dim, augment)
-        key = (str(capture), voxel, max_iters, tuple(sorted(kw.items())))
+        params = TrainingParams(latent_dim=kw["latent_dim"], evaluations=max_iters,
+                                seed=self.seed, augment=kw["augment"])
+        carving = CarvingParams(voxel=voxel)
+        descriptor = DescriptorParams(*kw["bins"])
+        key = (str(capture), params, carving, descriptor)
         if key in self._models:
             return self._models[key][0], 0.0
         t0 = time.perf_counter()
-        model = train([capture], max_iters=max_iters, seed=self.seed, voxel=voxel,
-                      progress=self.progress, **kw)
-        b = kw["bins"]
-        aug = f", {kw['augment']} augmentation bodies" if "augment" in kw else ""
-        seconds = self.stage(f"train on {capture.name} (descriptor {b[0]}x{b[1]}x{b[2]}, "
-                             f"latent {kw['latent_dim']}{aug}, {max_iters} evaluations)", t0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotConvergedWarning)
+            model = train([capture], params, carving=carving, descriptor=descriptor,
+                          progress=self.progress)
+        gpdm = model.metadata.get("training", {}).get("stages", {}).get("gpdm", {})
+        b = descriptor.bins
+        seconds = self.clock.record(
+            f"train on {capture.name} (descriptor {b[0]}x{b[1]}x{b[2]}, latent "
+            f"{params.latent_dim}, {params.augment} augmentation bodies, {max_iters} "
+            "evaluations" + ("; the budget ended the fit" if gpdm.get("converged") is False
+                             else "") + ")", t0)
         self._models[key] = (model, seconds)
         return model, seconds
 
@@ -267,13 +288,13 @@ class Context:
 
     def test_sets(self, captures: Sequence[tuple[CaptureSpec, Path]], models: Sequence
                   ) -> dict[tuple, list[TestSet]]:
-        """Carve every test capture once and describe it for each model's descriptor.
+        """Carve every test capture once per carving setting and describe it for each model's
+        descriptor setting (:func:`tracker.settings.settings_of`).
 
         Parameters
         ----------
         captures : sequence of (CaptureSpec, Path)
         models : sequence of gpdm_jax.model.Model
-            Their descriptor settings and carving voxel (``model.metadata["descriptor"]``).
 
         Returns
         -------
@@ -286,17 +307,16 @@ class Context:
         for spec, path in captures:
             missing = [k for k in wanted if (spec.name, k) not in self._tests]
             if missing:
-                self._describe(spec, path, {k: wanted[k] for k in missing})
+                self._describe(spec, path, missing)
         return {k: [self._tests[(spec.name, k)] for spec, _ in captures] for k in wanted}
 
-    def _describe(self, spec: CaptureSpec, path: Path, models: dict) -> None:
+    def _describe(self, spec: CaptureSpec, path: Path, keys: list[tuple]) -> None:
         from tqdm import tqdm
 
         from carve.capture import open_capture
-        from carve.hull import build_tables, carve
-        from descriptor import describe
-        from tracker.tracking import descriptor_params_of, observation_from_descriptor
-        from tracker.volume_model import PAD_KEY
+        from descriptor.cylindrical import describe
+        from descriptor.sequence import capture_frames, usable
+        from tracker.volume_model import PAD_KEY, observation_from_descriptor
 
         t0 = time.perf_counter()
         cap = open_capture(path)
@@ -304,49 +324,46 @@ class Context:
         if truth is None:
             raise ValueError(f"{path}: the test capture has no ground truth; delete the folder "
                              "so that the benchmark simulates it again")
-        # Models that carve alike share one carving pass.
-        by_carving: dict[tuple, list] = {}
-        for k, m in models.items():
-            meta = m.metadata.get("descriptor", {})
-            carving = (float(meta.get("voxel", 0.02)), int(meta.get("max_missing", 0)))
-            by_carving.setdefault(carving, []).append((k, descriptor_params_of(m)))
-        for (voxel, max_missing), group in by_carving.items():
-            tables = build_tables(cap.cameras, voxel=voxel)
-            rows: dict[tuple, list] = {k: [] for k, _ in group}
+        # Descriptor settings that carve alike share one carving pass: the first is described
+        # by the loop, the others from the same hull.
+        by_carving: dict[Any, list] = {}
+        for k in keys:
+            by_carving.setdefault(k[1], []).append(k)
+        for carving, group in by_carving.items():
+            rows: dict[tuple, list] = {k: [] for k in group}
             centroids = np.full((cap.n_frames, 3), np.nan)
-            bar = tqdm(total=cap.n_frames, desc=f"describe {spec.name}", unit="frame",
-                       disable=not self.progress)
-            # One frame at a time with `carve`, as training does: the compiled carving
-            # program is shared with `train` (a batch program would compile again).
-            for i, frame in cap.iter_frames():
-                grid = carve(frame, tables, max_missing=max_missing)
-                for k, dp in group:
-                    d = describe(grid, dp)
-                    obs, ok = observation_from_descriptor(d, dp.capacity)
-                    rows[k].append((np.asarray(obs.keys), int(obs.n), ok))
-                    if ok:
-                        centroids[i] = d.centroid
-                bar.update(1)
-            bar.close()
+            frames = capture_frames(cap, carving, group[0][0], pipeline=True)
+            try:
+                for f in tqdm(frames, total=cap.n_frames, desc=f"describe {spec.name}",
+                              unit="frame", disable=not self.progress):
+                    for j, k in enumerate(group):
+                        d = f.descriptor if j == 0 else describe(f.grid, k[0])
+                        ok = f.usable if j == 0 else usable(d)
+                        obs = observation_from_descriptor(d, k[0].capacity)
+                        rows[k].append((np.asarray(obs.keys), int(obs.n), ok))
+                        if ok:
+                            centroids[f.index] = d.centroid
+            finally:
+                frames.close()
             filled = _fill_centroids(centroids)
-            for k, _ in group:
+            for k in group:
                 width = max(len(r[0]) for r in rows[k])
-                keys = np.full((cap.n_frames, width), PAD_KEY, np.int32)
+                keys_ = np.full((cap.n_frames, width), PAD_KEY, np.int32)
                 for i, (kk, _, _) in enumerate(rows[k]):
-                    keys[i, :len(kk)] = kk
+                    keys_[i, :len(kk)] = kk
                 self._tests[(spec.name, k)] = TestSet(
-                    spec=spec, keys=keys,
+                    spec=spec, keys=keys_,
                     n=np.array([r[1] for r in rows[k]], np.int32),
                     valid=np.array([r[2] for r in rows[k]], bool),
                     centroids=filled, truth=truth, fps=float(cap.fps))
-        bins = ", ".join(f"{k[0]}x{k[1]}x{k[2]}" for k in models)
-        self.stage(f"carve + describe {spec.name} ({cap.n_frames} frames; descriptors {bins})",
-                   t0)
+        bins = ", ".join("{}x{}x{}".format(*k[0].bins) for k in keys)
+        self.clock.record(f"carve + describe {spec.name} ({cap.n_frames} frames; descriptors "
+                          f"{bins})", t0)
 
 
 def _fill_centroids(centroids: np.ndarray) -> np.ndarray:
     """A frame without a hull takes the last known centroid (the person stood there), as
-    :func:`tracker.tracking.track_capture` does."""
+    :func:`tracker.live.track_capture` does."""
     out = centroids.copy()
     for i in range(1, len(out)):
         if np.isnan(out[i, 0]):
@@ -355,31 +372,26 @@ def _fill_centroids(centroids: np.ndarray) -> np.ndarray:
 
 
 def descriptor_key(model) -> tuple:
-    """What a test set depends on: descriptor bins and settings, carving voxel and tolerance."""
-    from tracker.tracking import descriptor_params_of
+    """What a test set depends on: the model's descriptor and carving settings,
+    ``(DescriptorParams, CarvingParams)`` (:func:`tracker.settings.settings_of`)."""
+    from tracker.settings import settings_of
 
-    dp = descriptor_params_of(model)
-    meta = model.metadata.get("descriptor", {})
-    return (*_dparams_key(dp), float(meta.get("voxel", 0.02)), int(meta.get("max_missing", 0)))
+    s = settings_of(model)
+    return (s.descriptor, s.carving)
 
 
 def resolve_training(bins: tuple[int, int, int] | None = None, latent_dim: int | None = None,
                      augment: int | None = None) -> dict[str, Any]:
-    """:func:`tracker.training.train` keywords ``bins``, ``latent_dim`` (and ``augment`` where
-    ``train`` has it), None replaced by ``train``'s defaults, read from its signature so that a
-    change of volpose's defaults shows here."""
-    import inspect
+    """``{"bins", "latent_dim", "augment"}`` of a bench model, None replaced by volpose's
+    defaults (:class:`descriptor.DescriptorParams`, :class:`tracker.params.TrainingParams`),
+    so that a change of the defaults shows here; checked by those classes."""
+    from descriptor.cylindrical import DescriptorParams
+    from tracker.params import TrainingParams
 
-    from tracker.training import train
-
-    params = inspect.signature(train).parameters
-    kw: dict[str, Any] = {
-        "bins": tuple(int(v) for v in (params["bins"].default if bins is None else bins)),
-        "latent_dim": int(params["latent_dim"].default if latent_dim is None else latent_dim),
-    }
-    if len(kw["bins"]) != 3 or min(kw["bins"]) < 1 or kw["latent_dim"] < 1:
-        raise ValueError(f"descriptor bins must be three positive integers and the latent "
-                         f"dimension >= 1, got {kw['bins']} and {kw['latent_dim']}")
-    if "augment" in params:
-        kw["augment"] = int(params["augment"].default if augment is None else augment)
-    return kw
+    if bins is not None and len(bins) != 3:
+        raise ValueError(f"descriptor bins must be three counts (nz, na, nr), got {bins}")
+    d = DescriptorParams() if bins is None else DescriptorParams(*bins)
+    default = TrainingParams()
+    t = TrainingParams(latent_dim=default.latent_dim if latent_dim is None else latent_dim,
+                       augment=default.augment if augment is None else augment)
+    return {"bins": d.bins, "latent_dim": t.latent_dim, "augment": t.augment}

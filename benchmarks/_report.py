@@ -5,15 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from carve.files import atomic_text
+
 __all__ = ["write_json"]
 
 
 def write_json(out: Path, name: str, result: dict) -> Path:
-    """Write ``result`` as ``out/name`` (JSON), atomically (:func:`tracker.output.atomic_text`:
-    a temporary sibling, then ``os.replace``), so an interrupted benchmark never leaves a
-    half-written file."""
-    from tracker.output import atomic_text
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    return atomic_text(out / name, json.dumps(result, indent=2) + "\n")
+    """Write ``result`` as ``out/name`` (JSON, the folder created) with
+    :func:`carve.files.atomic_text`: an interrupted benchmark never leaves a half-written
+    file."""
+    return atomic_text(Path(out) / name, json.dumps(result, indent=2) + "\n")

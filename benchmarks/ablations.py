@@ -4,13 +4,14 @@ On one dance (train on one capture, test on its test subjects, all methods on th
 descriptors), each setting changed alone from volpose's defaults:
 
 - **particles**: ``TrackingParams(n_particles=P)`` -> RMS error and frames/s;
-- **descriptor resolution**: train with ``bins=(nz, na, nr)`` -> RMS error;
-- **latent dimension**: train with ``latent_dim=d`` -> RMS error and training time.
+- **descriptor resolution**: train with ``DescriptorParams(nz, na, nr)`` -> RMS error;
+- **latent dimension**: train with ``TrainingParams(latent_dim=d)`` -> RMS error and training
+  time.
 
-Every other setting is volpose's default (``TrackingParams()``, :func:`tracker.training.train`'s
-defaults, except the augmentation bodies: see :class:`AblationSettings`), and the default value
-of each ablated setting is always among the values tried. The
-plots (matplotlib, PNG) go to ``DIR/ablation_<name>.png``.
+Every other setting is volpose's default (``TrackingParams()``, ``TrainingParams()``, except
+the augmentation bodies: see :class:`AblationSettings`), and the default value of each ablated
+setting is always among the values tried. The plots (matplotlib, PNG) go to
+``DIR/ablation_<name>.png``.
 """
 
 from __future__ import annotations
@@ -41,10 +42,10 @@ class AblationSettings:
     max_iters : int
         GPDM budget of every ablation model.
     augment : int or None
-        Augmentation bodies of every ablation model (None: ``train``'s default). The bench's
-        settings give 0, to bound the time: rendering and carving the bodies again for every
-        model would triple the suite; its test subject wears the training subject's clothes,
-        where augmentation matters least.
+        Augmentation bodies of every ablation model (None: ``TrainingParams().augment``). The
+        bench's settings give 0, to bound the time: rendering and carving the bodies again for
+        every model would multiply the suite's time; its test subject wears the training
+        subject's clothes, where augmentation matters least.
     """
 
     dance: Any
@@ -102,7 +103,7 @@ def run_ablations(ctx: Context, settings) -> dict[str, Any]:
         sets = tests[descriptor_key(model)]
         run = M.run_tracker(label, model, params, sets, seed=ctx.seed)
         ev = M.evaluate_run(run, model, sets)
-        ctx.stage(f"ablation {label}: {run.fps:.0f} frames/s", t0)
+        ctx.clock.record(f"ablation {label}: {run.fps:.0f} frames/s", t0)
         done[(id(model), params)] = {"rms_deg": float(np.mean([e.rms_deg for e in ev])),
                 "mpjpe_mm": float(np.mean([e.mpjpe_mm for e in ev])),
                 "heading_deg": float(np.mean([e.heading_deg for e in ev])),

@@ -1,4 +1,4 @@
-"""The ``accuracy`` suite of ``volpose bench``: DESIGN.md section 9's protocol, every method.
+"""The ``accuracy`` suite of ``volpose bench``: the train/test protocol, every method.
 
 Each :class:`Protocol` trains on one capture and tests on others (``tracker.demo``'s
 :data:`~tracker.demo.CHICKEN` and :data:`~tracker.demo.SALSA` dances: a training subject in
@@ -6,7 +6,8 @@ loose clothing, three other subject presets dancing another performer's take), p
 tight-clothing control and one dance tested at the simulator's highest noise level. Per
 protocol:
 train the seed's model (5 x 16 x 2 descriptor, 6-D latent, no augmentation bodies) and
-volpose's (:func:`tracker.training.train`'s defaults; one model when they are the seed's),
+volpose's (the defaults of :class:`tracker.params.TrainingParams` and
+:class:`descriptor.DescriptorParams`; one model when they are the seed's),
 describe the test captures once, run the five
 methods of :mod:`benchmarks.methods` and the mean-pose baseline, score every test subject.
 The two trackers run ``settings.tracker_runs`` times with different random keys (the
@@ -65,7 +66,6 @@ class Protocol:
 def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
     """Run every protocol of ``settings.protocols``; returns the suite's JSON document."""
     from carve.capture import open_capture
-    from tracker.demo import nearest_training_pose_rms
 
     rows: list[dict] = []
     protocols = []
@@ -93,7 +93,7 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
         t0 = time.perf_counter()
         train_V, train_A = M.training_poses(vp_model, train_dir)
         regression, regression_s = M.fit_regression(train_V, train_A, seed=ctx.seed)
-        ctx.stage(f"{p.name}: training descriptors and poses, fit the regress GP", t0)
+        ctx.clock.record(f"{p.name}: training descriptors and poses, fit the regress GP", t0)
 
         train_truth = open_capture(train_dir).ground_truth()
         baseline = M.mean_pose_rows(train_truth, vp_tests)
@@ -108,7 +108,7 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
                          "n_estimated": t.n_frames, "fps": None, "compile_s": None,
                          "method_train_s": 0.0, "model_train_s": 0.0})
             rows.append({**c, "method": "oracle", "rms_deg": float(
-                nearest_training_pose_rms(train_truth, t.truth)), "geodesic_deg": None,
+                M.oracle_rms(train_truth, t.truth)), "geodesic_deg": None,
                 "mpjpe_mm": None, "heading_deg": None, "n_estimated": t.n_frames,
                 "fps": None, "compile_s": None, "method_train_s": 0.0, "model_train_s": 0.0})
         protocol = {
@@ -142,9 +142,9 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
                 again = M.rerun_tracker(run, run_tests, seed=ctx.seed + r)
                 scores.append([M.summary(e) for e in M.evaluate_run(again, run_model,
                                                                      run_tests)])
-            ctx.stage(f"{p.name}: {method} ({run.fps:.0f} frames/s, compile "
-                      f"{run.compile_s:.1f} s), evaluate"
-                      + (f" ({runs} runs)" if runs > 1 else ""), t0)
+            ctx.clock.record(f"{p.name}: {method} ({run.fps:.0f} frames/s, compile "
+                             f"{run.compile_s:.1f} s), evaluate"
+                             + (f" ({runs} runs)" if runs > 1 else ""), t0)
             model_s = seed_train_s if method == "seed" else vp_train_s
             for k, c in enumerate(common):
                 rows.append({**c, "method": method, **_over_runs([s[k] for s in scores]),
@@ -158,10 +158,10 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
                 t0 = time.perf_counter()
                 protocol["speed"] = _paired_speed(timed, [r for r in rows
                                                           if r["protocol"] == p.name])
-                ctx.stage(f"{p.name}: seed and volpose timed in turn, "
-                          f"{protocol['speed']['rounds']} rounds: volpose "
-                          f"{protocol['speed']['volpose_over_seed']:.2f}x the seed's "
-                          "frames/s", t0)
+                ctx.clock.record(f"{p.name}: seed and volpose timed in turn, "
+                                 f"{protocol['speed']['rounds']} rounds: volpose "
+                                 f"{protocol['speed']['volpose_over_seed']:.2f}x the seed's "
+                                 "frames/s", t0)
             if ctx.checkpoint is not None:  # a run that fails later keeps what it finished
                 ctx.checkpoint("accuracy", {"suite": "accuracy", "complete": False,
                                             "protocols": _clean(protocols),
@@ -172,8 +172,8 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
 
 #: Rounds of the trackers' interleaved timing (each round times each compiled scan once), at
 #: least, and more (two at a time, up to INTERLEAVED_MAX_ROUNDS) until the timed calls add up
-#: to INTERLEAVED_SECONDS: one 300-frame sequence takes about 0.1 s a call, and 7 rounds of it
-#: gave volpose/seed ratios whose median moved from 0.9 to 1.3 from one run to the next.
+#: to INTERLEAVED_SECONDS: a short sequence's calls are short, and a few rounds of them give
+#: a ratio that moves with the shared machine's load.
 INTERLEAVED_ROUNDS = 7
 INTERLEAVED_SECONDS = 10.0
 INTERLEAVED_MAX_ROUNDS = 61

@@ -2,13 +2,12 @@
 
 Suites (:data:`SUITES`):
 
-- ``accuracy`` (:mod:`benchmarks.accuracy`): the protocol of DESIGN.md section 9 (two dances,
-  each trained on one subject in loose clothing and tested on three other presets; a
+- ``accuracy`` (:mod:`benchmarks.accuracy`): the train/test protocol (two dances, each
+  trained on one subject in loose clothing and tested on three other presets; a
   tight-clothing control; one dance tested at the simulator's highest noise level), every
-  method of
-  :mod:`benchmarks.methods` (``seed``, ``nearest``, ``regress``, ``backmap``, ``volpose``)
-  and the mean-pose baseline: RMS joint-angle error, MPJPE, heading error, frames/s, compile
-  time per method and test subject;
+  method of :mod:`benchmarks.methods` (``seed``, ``nearest``, ``regress``, ``backmap``,
+  ``volpose``) and the mean-pose baseline: RMS joint-angle error, MPJPE, heading error,
+  frames/s, compile time per method and test subject;
 - ``ablations`` (:mod:`benchmarks.ablations`): particles, descriptor resolution and latent
   dimension, with plots.
 
@@ -28,7 +27,8 @@ Captures are simulated deterministically from the seed and reused when a complet
 same specification is already in ``DIR/captures`` (a rerun skips the simulator); the models,
 descriptors and results are always recomputed, so a change of volpose's defaults shows at once.
 Every file is written atomically. ``--quick`` is a small run (one dance, one test subject, small
-images, coarse voxels, short fits, tiny ablations).
+images, coarse voxels, short fits, tiny ablations). docs/results.md holds the figures of
+recent runs.
 
 Example
 -------
@@ -46,11 +46,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from benchmarks._context import Context, atomic_text, load_average, machine_info
+from benchmarks._context import Context, load_average, machine_info
 from benchmarks._report import write_json
+from carve.files import atomic_text
 
 __all__ = ["SUITES", "BenchSettings", "BenchResult", "full_settings", "quick_settings",
-           "run_bench", "main"]
+           "run_bench", "add_arguments", "run_from_args", "main"]
 
 
 def _accuracy(ctx: Context, settings: BenchSettings) -> dict:
@@ -67,7 +68,7 @@ def _ablations(ctx: Context, settings: BenchSettings) -> dict:
 
 #: Suite name -> (runner, one-line description).
 SUITES: dict[str, tuple[Callable[[Context, Any], dict], str]] = {
-    "accuracy": (_accuracy, "every method on the train/test protocol of DESIGN.md section 9"),
+    "accuracy": (_accuracy, "every method on the train/test protocol"),
     "ablations": (_ablations, "particles, descriptor resolution, latent dimension (+ plots)"),
 }
 
@@ -91,8 +92,8 @@ class BenchSettings:
     tracker_runs : int
         The accuracy suite runs each tracker this many times with different random keys
         and reports the mean error over the runs with its spread (its frames/s come from the
-        first run's program, timed in turn with the other tracker's). One run of the noisy
-        capture moved by 0.5 degrees from key to key, as much as the methods differ there.
+        first run's program, timed in turn with the other tracker's): one run's error moves
+        from key to key.
     """
 
     protocols: tuple
@@ -277,12 +278,12 @@ def _run(out: Path, names: list[str], settings: BenchSettings, seed: int, progre
         files.append(write_json(out, f"{name}.json", doc))
         files.append(atomic_text(out / f"{name}.md", _suite_markdown(name, doc) + "\n"))
         files += [out / p for p in doc.get("plots", [])]
-        ctx.stage(f"suite {name}", t0)
+        ctx.clock.record(f"suite {name}", t0)
     machine["load_average_end"] = load_average()
-    total = ctx.elapsed()
+    total = ctx.clock.elapsed()
     run_doc = {"suites": names, "settings": settings.to_json(), "seed": seed,
                "machine": machine, "total_s": total,
-               "stages": [{"stage": n, "seconds": s} for n, s in ctx.stages],
+               "stages": [{"stage": n, "seconds": s} for n, s in ctx.clock.stages],
                "captures_reused": ctx.reused, "captures_synthesised": ctx.synthesised,
                "files": [p.name for p in files]}
     files.append(write_json(out, "bench.json", run_doc))
@@ -345,8 +346,8 @@ def _report(docs: dict, run: dict, settings: BenchSettings) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The arguments of ``python -m benchmarks.bench`` (``volpose bench`` declares the same in
-    :mod:`tracker.cli`, without importing this module, so that ``volpose --help`` stays fast)."""
+    """The arguments of ``python -m benchmarks.bench``; ``volpose bench`` adds the same ones
+    to its subparser, loading this module only when that verb is chosen."""
     p.add_argument("suites", nargs="*", metavar="SUITE",
                    help="suites to run: " + ", ".join(f"{k} ({v[1]})" for k, v in
                                                       SUITES.items()) + "; default all")
@@ -357,31 +358,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator, fits, trackers")
 
 
-#: XLA's multi-threaded Eigen pool on CPU can wedge on large vmapped programs (every thread
-#: idle, ``block_until_ready`` never returns): the full run hung twice in the seed tracker's
-#: ``run_batch`` (jax 0.10.2, 2 cores), and PyAutoLabs/PyAutoFit issues #1528/#1530 found
-#: the same; this flag avoids it.
-SAFE_XLA_FLAG = "--xla_cpu_multi_thread_eigen=false"
-
-
-def _safe_xla_flags() -> bool:
-    """Add :data:`SAFE_XLA_FLAG` to ``XLA_FLAGS`` if JAX is not imported yet (the flags are
-    read once, when JAX starts) and the user did not choose the setting. Returns whether
-    the flag is in effect."""
-    import os
-
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_multi_thread_eigen" in flags:
-        return SAFE_XLA_FLAG in flags
-    if "jax" in sys.modules:
-        return False
-    os.environ["XLA_FLAGS"] = f"{flags} {SAFE_XLA_FLAG}".strip()
-    return True
-
-
 def run_from_args(args) -> BenchResult:
-    """Run from parsed ``volpose bench`` arguments; print the report and where it is."""
-    _safe_xla_flags()
+    """Run from parsed ``volpose bench`` arguments; print the report and where it is.
+
+    Applies volpose's CPU settings first (:func:`tracker.runtime.configure_cpu`, as the
+    ``volpose`` command does), so that ``python -m benchmarks.bench`` runs as ``volpose
+    bench`` does.
+    """
+    from tracker.runtime import configure_cpu
+
+    configure_cpu()
     result = run_bench(args.out, args.suites, quick=args.quick, seed=args.seed, progress=True)
     print()
     print(result.report.read_text())

@@ -15,13 +15,12 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks._context import load_average, load_text, machine_info, xla_threads
 from benchmarks._report import write_json
 
 
@@ -52,7 +51,7 @@ def run(voxels=(0.02, 0.01), repeats: int = 20, n_scenes: int = 4, ref_frames: i
     from carve.hull import build_tables, carve_batch, carve_indices, device_silhouettes
     from tests.reference.carve_ref import camera_ring, carve_reference
 
-    machine = _machine()  # load average before the run
+    machine = machine_info()  # load average before the run
     cameras = camera_ring(8)
     t = time.perf_counter()
     sils = scenes(cameras, n_scenes)
@@ -69,17 +68,19 @@ def run(voxels=(0.02, 0.01), repeats: int = 20, n_scenes: int = 4, ref_frames: i
         # (as it would on a capture's first frames), before anything is timed.
         carve_batch(sils, tables)
         row["caps_after_growth"] = list(tables.caps)
+        k = tables.params.max_missing  # carve_indices is timed with the tables' own setting
         for batch in (1, 8):
             frames = sils[np.arange(batch) % n_scenes]
             x = device_silhouettes(frames)
             x.block_until_ready()
             t = time.perf_counter()
-            jax.block_until_ready(carve_indices(x, tables))
+            jax.block_until_ready(carve_indices(x, tables, max_missing=k))
             row[f"compile_s_batch{batch}"] = time.perf_counter() - t
-            _, overflow = carve_indices(x, tables)
+            _, overflow = carve_indices(x, tables, max_missing=k)
             assert not np.asarray(overflow).any(), "capacity overflow in the benchmark scene"
             row[f"kernel_ms_per_frame_batch{batch}"] = _median_ms(
-                lambda x=x, t=tables: jax.block_until_ready(carve_indices(x, t)), repeats) / batch
+                lambda x=x, t=tables, k=k: jax.block_until_ready(
+                    carve_indices(x, t, max_missing=k)), repeats) / batch
             row[f"e2e_ms_per_frame_batch{batch}"] = _median_ms(
                 lambda f=frames, t=tables: carve_batch(f, t), max(3, repeats // 4)) / batch
         occ = carve_batch(sils[:1], tables)[0].n_occupied
@@ -100,28 +101,16 @@ def run(voxels=(0.02, 0.01), repeats: int = 20, n_scenes: int = 4, ref_frames: i
         results.append(row)
         del tables
     return {"suite": "carving", "machine": machine, "render_s": render_s,
-            "repeats": repeats, "results": results, "load_average_end": list(os.getloadavg())}
-
-
-def _machine() -> dict:
-    import jax
-
-    flags = os.environ.get("XLA_FLAGS", "")
-    one_thread = "intra_op_parallelism_threads=1" in flags
-    return {"platform": platform.platform(), "cpu_count": os.cpu_count(),
-            "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
-            "xla_flags": flags,
-            "threads": ("XLA one intra-op thread (XLA_FLAGS)" if one_thread else
-                        "XLA default intra-op thread pool (all cores)")
-                       + "; numpy reference single process, BLAS default",
-            "load_average_1_5_15": list(os.getloadavg())}
+            "repeats": repeats, "results": results, "load_average_end": load_average()}
 
 
 def table(report: dict) -> str:
     m = report["machine"]
-    lines = [f"carving, 8 views 1024x768, {m['devices']}, {m['cpu_count']} CPU cores "
-             f"(medians of {report['repeats']}); {m['threads']}; load average at start "
-             f"{m['load_average_1_5_15'][0]:.1f}, at end {report['load_average_end'][0]:.1f}",
+    lines = [f"carving, 8 views 1024x768, {m['jax_devices']}, {m['cpu_count']} CPU cores "
+             f"(medians of {report['repeats']}); {xla_threads(m)}; numpy reference single "
+             f"process, BLAS default; load average at start "
+             f"{load_text(m['load_average_start'])}, at end "
+             f"{load_text(report['load_average_end'])}",
              f"{'voxel':>6} {'grid':>14} {'tables':>9} {'build':>7} {'compile':>8} "
              f"{'kernel b1':>10} {'kernel b8':>10} {'e2e b8':>8} {'numpy ref':>10} "
              f"{'ratio':>7} {'exact':>6}"]

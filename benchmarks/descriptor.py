@@ -7,7 +7,7 @@ Volumes: the body-like analytic scene of ``benchmarks/carving.py``, carved at 2 
   from the occupied voxels' indices, azimuth keys jitted, keys sorted and counted in numpy);
 - ``rotate32``: :func:`descriptor.rotate` for 32 azimuths (re-binning the stored per-voxel
   azimuths, vmapped);
-- ``describe+rotate32``: both, the figure to compare with the seed's 15 ms;
+- ``describe+rotate32``: both (the per-frame cost the tracker pays);
 - ``scratch32``: recomputing from scratch for each rotation (turn the offsets, ``atan2`` and bin
   again; jitted and vmapped too, so the comparison is of the method, not of Python);
 - ``naive32``: 32 calls of ``describe`` on physically rotated points (what one writes first).
@@ -20,12 +20,12 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks._context import load_average, load_text, machine_info, xla_threads
 from benchmarks._report import write_json
 
 
@@ -42,7 +42,7 @@ def run(n_frames: int = 8, repeats: int = 20, n_psi: int = 32, voxel: float = 0.
     import jax
     import jax.numpy as jnp
 
-    from benchmarks.carving import _machine, scenes
+    from benchmarks.carving import scenes
     from carve.grid import surface_voxels
     from carve.hull import build_tables, carve_batch
     from descriptor import DescriptorParams, describe, rotate
@@ -50,7 +50,7 @@ def run(n_frames: int = 8, repeats: int = 20, n_psi: int = 32, voxel: float = 0.
     from descriptor.cylindrical import _from_grid, _pad
     from tests.reference.carve_ref import camera_ring
 
-    machine = _machine()  # load average before the run
+    machine = machine_info()  # load average before the run
     cams = camera_ring(8)
     tables = build_tables(cams, voxel=voxel)
     grids = carve_batch(scenes(cams, n_frames), tables)
@@ -93,7 +93,7 @@ def run(n_frames: int = 8, repeats: int = 20, n_psi: int = 32, voxel: float = 0.
         rows["naive32"].append(_median_ms(naive, max(2, repeats // 10)))
     med = {k: float(np.median(v)) for k, v in rows.items()}
     return {"suite": "descriptor", "machine": machine, "voxel_m": voxel, "n_frames": n_frames,
-            "load_average_end": list(os.getloadavg()),
+            "load_average_end": load_average(),
             "n_psi": n_psi, "repeats": repeats, "compile_s": compile_s,
             "surface_voxels_median": float(np.median(n_surface)), "median_ms_per_frame": med,
             "speedup_rotate_vs_scratch": med["scratch32"] / med["rotate32"],
@@ -104,10 +104,10 @@ def table(r: dict) -> str:
     m = r["median_ms_per_frame"]
     lines = [f"descriptor 5x16x2 + {r['n_psi']} rotations, {r['voxel_m'] * 100:g} cm volumes, "
              f"median {r['surface_voxels_median']:.0f} surface voxels, "
-             f"{r['machine']['cpu_count']} CPU cores, {r['machine']['devices']}",
-             f"{r['machine']['threads']}; load average at start "
-             f"{r['machine']['load_average_1_5_15'][0]:.1f}, at end "
-             f"{r['load_average_end'][0]:.1f}",
+             f"{r['machine']['cpu_count']} CPU cores, {r['machine']['jax_devices']}",
+             f"{xla_threads(r['machine'])}; load average at start "
+             f"{load_text(r['machine']['load_average_start'])}, at end "
+             f"{load_text(r['load_average_end'])}",
              f"compile (first frame) {r['compile_s']:.2f} s; median ms per frame:"]
     for k, v in m.items():
         lines.append(f"  {k:<20} {v:9.3f} ms")

@@ -3,7 +3,7 @@
 Simulates a capture with :func:`studio.synth.synthesize` (8 cameras, 1024 x 768 by default, 60
 frames of the shipped CMU 05_02 take; or ``--capture DIR``), trains a model on it with a small
 budget (:func:`tracker.training.train`; or ``--model FILE``), and tracks it live-style with
-:func:`tracker.tracking.track_capture`, one frame at a time, from two sources:
+:func:`tracker.live.track_capture`, one frame at a time, from two sources:
 
 - **memory** ("from silhouettes", the live-studio path: each camera's segmentation hands over
   its mask): every frame is decoded first, then the loop carves, describes and tracks;
@@ -48,7 +48,7 @@ TARGET_FPS = 100.0
 
 class InMemoryCapture:
     """A capture's frames decoded up front: the ``iter_frames`` source of a live studio whose
-    masks arrive in memory (what :func:`tracker.tracking.track_capture` reads from)."""
+    masks arrive in memory (what :func:`tracker.live.track_capture` reads from)."""
 
     def __init__(self, capture) -> None:
         self.cameras = capture.cameras
@@ -60,7 +60,7 @@ class InMemoryCapture:
 
 
 def _pass(tracker, source, seed: int, pipeline: bool) -> dict:
-    from tracker.tracking import track_capture
+    from tracker.live import track_capture
 
     load = os.getloadavg()[0]
     t = track_capture(tracker, source, seed=seed, progress=False, pipeline=pipeline).timings
@@ -77,10 +77,13 @@ def run(capture_dir: Path | None, model_path: Path | None, n_frames: int, width:
 
     import mocap
     from carve.capture import open_capture
-    from carve.hull import build_tables, carve, carve_batch
+    from carve.hull import CarvingParams, build_tables, carve, carve_batch
     from gpdm_jax.model import Model
     from studio.synth import synthesize
-    from tracker.tracking import TrackingParams, VolumeTracker, track_capture
+    from tracker.live import track_capture
+    from tracker.params import TrainingParams
+    from tracker.settings import settings_of
+    from tracker.tracking import TrackingParams, VolumeTracker
     from tracker.training import train
 
     load_before = os.getloadavg()
@@ -93,7 +96,8 @@ def run(capture_dir: Path | None, model_path: Path | None, n_frames: int, width:
     cap = open_capture(capture_dir)
     t0 = time.perf_counter()
     if model_path is None:
-        model = train([capture_dir], voxel=voxel, max_iters=iters, seed=seed, progress=False)
+        model = train([capture_dir], TrainingParams(evaluations=iters, seed=seed),
+                      carving=CarvingParams(voxel=voxel), progress=False)
     else:
         model = Model.load(model_path)
     train_s = time.perf_counter() - t0
@@ -118,8 +122,8 @@ def run(capture_dir: Path | None, model_path: Path | None, n_frames: int, width:
     best = {k: max(v, key=lambda p: p["wall_fps"]) for k, v in passes.items()}
 
     # Carving alone: per frame (as track_capture does) and in batches of 8 frames.
-    meta = model.metadata.get("descriptor", {})
-    tables = build_tables(cap.cameras, voxel=float(meta.get("voxel", voxel)))
+    carving = settings_of(model).carving
+    tables = build_tables(cap.cameras, params=carving)
     sils = memory.frames
     carve(sils[0], tables)
     per_frame = []
@@ -144,8 +148,8 @@ def run(capture_dir: Path | None, model_path: Path | None, n_frames: int, width:
                     "cameras": len(cap.cameras),
                     "image": [int(cap.cameras[0].width), int(cap.cameras[0].height)],
                     "synthesize_s": synth_s},
-        "model": {"source": str(model_path) if model_path else f"train(max_iters={iters})",
-                  "train_s": train_s, "voxel": float(meta.get("voxel", voxel)),
+        "model": {"source": str(model_path) if model_path else f"train(evaluations={iters})",
+                  "train_s": train_s, "voxel": carving.voxel,
                   "particles": particles},
         "passes": passes, "best": best, "decode_ms_per_frame": decode,
         "compile_s": cold.timings["compile_s"],

@@ -1,7 +1,7 @@
 """Particle-filter benchmark: the jitted step against a plain numpy loop, and batch evaluation.
 
-A toy model shaped like volpose's tracker (DESIGN.md section 7), with random but well-scaled
-arrays in place of a learned GPDM:
+A toy model shaped like volpose's tracker (:mod:`tracker.volume_model`), with random but
+well-scaled arrays in place of a learned GPDM:
 
 - particles: 200 in a 6-D latent space, propagated by a GP-like dynamics mean (an RBF kernel
   against 350 latent points times a (350, 6) matrix, plus a linear term) and Gaussian noise;

@@ -8,16 +8,16 @@ seed's setting. Data: :func:`gpdm_jax.synthetic.simulate` (a limit cycle through
 map plus noise). Every fit runs in a fresh subprocess per thread setting (XLA reads XLA_FLAGS
 once, at backend start-up; the LAPACK calls read OPENBLAS_NUM_THREADS when loaded), so compile
 time is that of a cold process and is reported apart from run time. The headline setting is
-single-threaded: on this shared 2-core machine it was 10-20x faster than the default under load
-(see the threads rows). Peer: GPy's GPLVM (no dynamics) with scipy's L-BFGS-B at the same
-evaluation budgets, under the same thread setting, when GPy is importable (a bench-only extra);
-otherwise its row says "skipped". Ratios are given in wall time and in process CPU time (the
-fits and the peer run one after the other, so other users' load can differ between them), and
-per evaluation (GPy's L-BFGS-B stops at its own convergence test; ours runs the whole budget).
-"single-thread" means one thread per XLA kernel as volpose configures it: XLA:CPU still runs
-each program on its intra-op pool (threads named tf_XLAEigen, one per schedulable core, sized
-when jaxlib loads), and its YNNPACK matrix products split across that pool (SlinkyThreadPool),
-so a fit's CPU time can exceed its wall time; GPy runs on one thread.
+single-threaded, as volpose runs (the threads rows compare it with XLA's default). Peer: GPy's
+GPLVM (no dynamics) with scipy's L-BFGS-B at the same evaluation budgets, under the same thread
+setting, when GPy is importable (a bench-only extra); otherwise its row says "skipped". Ratios
+are given in wall time and in process CPU time (the fits and the peer run one after the other,
+so other users' load can differ between them), and per evaluation (GPy's L-BFGS-B stops at its
+own convergence test; ours runs the whole budget). "single-thread" means one thread per XLA
+kernel as volpose configures it: XLA:CPU still runs each program on its intra-op pool (threads
+named tf_XLAEigen, one per schedulable core, sized when jaxlib loads), and its YNNPACK matrix
+products split across that pool (SlinkyThreadPool), so a fit's CPU time can exceed its wall
+time; GPy runs on one thread.
 Every subprocess applies ``tracker.runtime.configure_cpu`` (synchronous JAX CPU dispatch).
 """
 
@@ -27,20 +27,21 @@ import argparse
 import importlib.util
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from benchmarks._context import load_average, machine_info
 from benchmarks._report import write_json
+from tracker.runtime import SINGLE_THREAD_XLA_FLAG
 
 # Each setting runs in a fresh subprocess: XLA reads XLA_FLAGS once, at backend start-up, and the
 # LAPACK custom calls (Cholesky, triangular solves) run in scipy's OpenBLAS, which reads
 # OPENBLAS_NUM_THREADS at load time.
 THREAD_SETTINGS = {
     "single-thread": {
-        "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false",
+        "XLA_FLAGS": SINGLE_THREAD_XLA_FLAG,
         "OPENBLAS_NUM_THREADS": "1",
     },
     "default": {},
@@ -234,8 +235,7 @@ def gpy_peer(n: int, D: int, d: int, seed: int, budgets: list[int], setting: str
     """GPy's GPLVM in a subprocess under a thread setting, or why it was skipped."""
     if importlib.util.find_spec("GPy") is None:
         return {
-            "skipped": "GPy is not installed (bench-only extra, pip install GPy; the issue "
-            "quotes 23.6 s for its GPLVM, 1000 L-BFGS evaluations, on this machine)"
+            "skipped": "GPy is not installed (bench-only extra: pip install GPy)"
         }
     try:
         res = _in_subprocess(f"_gpy_probe({n}, {D}, {d}, {seed}, {budgets!r})", setting)
@@ -259,19 +259,16 @@ def run(args: argparse.Namespace) -> dict:
     Y, segments = _data(args.n, args.D, args.seed)
     results: dict = {
         "machine": {
-            "cpu_count": os.cpu_count(),
-            "platform": platform.platform(),
-            "jax": jax.__version__,
-            "device": str(jax.devices()[0]),
+            **machine_info(),
             "XLA_FLAGS": os.environ.get("XLA_FLAGS", "(unset)"),
             "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "(unset)"),
             # other users' load on the same cores inflates every timing: recorded to judge them
-            "loadavg_start": os.getloadavg(),
+            "loadavg_start": load_average(),
         },
         "sizes": {"N": Y.shape[0], "D": Y.shape[1], "d": args.latent, "max_iters": args.max_iters},
     }
     budgets = sorted({args.max_iters, args.long_iters})
-    # L-BFGS at both budgets (the long one matches the peer's quoted figure) and the plain
+    # L-BFGS at both budgets (the peer runs at both too) and the plain
     # gradient-descent baseline at the main budget; one subprocess per thread setting, so each
     # compiles once and the compile time is that of a fresh process.
     runs = [("lbfgs", b) for b in budgets] + [("gd", args.max_iters)]
@@ -283,7 +280,7 @@ def run(args: argparse.Namespace) -> dict:
                 f"_fit_probe({args.n}, {args.D}, {args.latent}, {args.seed}, {runs!r})", setting
             ),
         }
-        fits[setting]["loadavg_after"] = os.getloadavg()
+        fits[setting]["loadavg_after"] = load_average()
     results["fit"] = fits
     best = fits[args.fit_threads[0]]
     main_fit = best[f"lbfgs-{args.max_iters}"]
@@ -327,7 +324,7 @@ def run(args: argparse.Namespace) -> dict:
             for b in budgets
         }
     results["peer"] = {"GPy": peer}
-    results["machine"]["loadavg_after_peer"] = os.getloadavg()
+    results["machine"]["loadavg_after_peer"] = load_average()
 
     # Predictions in this process (its own thread settings, stated under "machine"); their cost
     # does not depend on how far the fit went, so a short fit gives the posterior.
@@ -362,7 +359,7 @@ def run(args: argparse.Namespace) -> dict:
     }
     if not args.no_threads:
         results["threads"] = thread_comparison(args.n, args.D, args.latent, repeats=20)
-    results["machine"]["loadavg_end"] = os.getloadavg()
+    results["machine"]["loadavg_end"] = load_average()
     return results
 
 

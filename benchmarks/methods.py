@@ -44,7 +44,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpdm_jax.gp import GPPosterior, GPRegression, predict
-from tracker.tracking import TrackingParams, VolumeTracker
+from tracker.params import TrackingParams
+from tracker.tracking import VolumeTracker
 from tracker.volume_model import VolumeObservation
 
 __all__ = [
@@ -61,6 +62,7 @@ __all__ = [
     "training_poses",
     "evaluate_run",
     "mean_pose_rows",
+    "oracle_rms",
 ]
 
 TRACKERS = ("seed", "volpose")
@@ -82,9 +84,8 @@ def seed_params() -> TrackingParams:
     particles, 16 azimuth candidates in a window around the previous heading, the weighted
     mean, exact GP means. The widths and noise levels the seed does not give are volpose's
     defaults."""
-    return TrackingParams(n_particles=200, n_psi=16, heading_search="window",
-                          heading_term="variance", front_back=False, back_mapping="gp",
-                          pose_estimate="mean", gp_tolerance=None)
+    return TrackingParams(n_particles=200, n_psi=16, heading_term="variance", front_back=False,
+                          back_mapping="gp", pose_estimate="mean", gp_tolerance=None)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -211,8 +212,7 @@ def run_tracker(method: str, model, params: TrackingParams, tests, *, seed: int 
         jax.block_until_ready(tracker.run_batch(obs, valid, keys))
         return max(time.perf_counter() - t0 - init_s, 1e-9)
 
-    # The median of TIMED_RUNS runs: one run of a second or so moved by 10-20% with the load
-    # of this shared machine, as much as the methods differ.
+    # The median of TIMED_RUNS runs: one run moves with the shared machine's load.
     runs = [timer() for _ in range(TIMED_RUNS)]
     scan_s = float(np.median(runs))
     compile_s = max(first_s - init_s - runs[0], 0.0)
@@ -308,6 +308,7 @@ def training_poses(model, train_capture, *, progress: bool = False) -> tuple[np.
     """
     import mocap
     from carve.capture import open_capture
+    from tracker.settings import settings_of
     from tracker.training import training_data
 
     # The back-mapping GP's inputs are the training frames, then any augmentation bodies'
@@ -318,10 +319,9 @@ def training_poses(model, train_capture, *, progress: bool = False) -> tuple[np.
             truth.n_frames]:
         # Every frame had a usable hull: the rows are the capture's frames in order.
         return train_V, mocap.pose_vector(truth)
-    meta = model.metadata.get("descriptor", {})
-    data = training_data(train_capture, voxel=float(meta.get("voxel", 0.02)),
-                         bins=(int(meta["nz"]), int(meta["na"]), int(meta["nr"])),
-                         max_missing=int(meta.get("max_missing", 0)), progress=progress)
+    settings = settings_of(model)
+    data = training_data(train_capture, carving=settings.carving,
+                         descriptor=settings.descriptor, progress=progress)
     # (training_data augments only when asked to: these are the capture's own frames.)
     segs = data.segments()
     V = np.concatenate([data.descriptors[a:b] for a, b in segs])
@@ -476,15 +476,15 @@ def evaluate_run(run: MethodRun, model, tests) -> list:
     """Score each test sequence of a run (:func:`tracker.evaluation.evaluate`).
 
     The estimate goes onto the test subject's skeleton at the root the hull gives
-    (:func:`tracker.tracking.root_positions`), as ``volpose track --skeleton`` would.
+    (:func:`tracker.live.root_positions`), as ``volpose track --skeleton`` would.
 
     Returns
     -------
     list of tracker.evaluation.Evaluation, one per test set
     """
     from tracker.evaluation import evaluate
+    from tracker.live import root_positions
     from tracker.output import PoseEstimates, estimates_to_motion
-    from tracker.tracking import root_positions
 
     out = []
     for b, t in enumerate(tests):
@@ -500,10 +500,18 @@ def evaluate_run(run: MethodRun, model, tests) -> list:
 
 
 def mean_pose_rows(train_truth, tests) -> list:
-    """The mean-pose baseline (:func:`tracker.demo.mean_pose_baseline`) of each test set."""
-    from tracker.demo import mean_pose_baseline
+    """The mean-pose baseline (:func:`tracker.baselines.mean_pose_baseline`) of each test set."""
+    from tracker.baselines import mean_pose_baseline
 
     return [mean_pose_baseline(train_truth, t.truth) for t in tests]
+
+
+def oracle_rms(train_truth, test_truth) -> float:
+    """The oracle: RMS error (degrees) of the training pose nearest to each true test pose
+    (:func:`tracker.baselines.nearest_training_pose_rms`)."""
+    from tracker.baselines import nearest_training_pose_rms
+
+    return nearest_training_pose_rms(train_truth, test_truth)
 
 
 def summary(evaluation) -> dict[str, Any]:

@@ -23,10 +23,10 @@ Run by hand (never in the tests)::
 Prints a table and with ``--out`` writes ``tracking.json`` (``tracking_single_thread.json``
 with ``--single-thread``: volpose's CPU settings, ``tracker.runtime.configure_cpu(cores=1)``
 (its XLA flags unless ``XLA_FLAGS`` is set), so XLA's thread pool has one thread, on the
-caller's core: on the 2-core VM the small per-frame programs then run without hand-overs
-between cores). Wall-clock figures depend on the machine's load: process CPU time (all
-threads) is reported beside them, with the CPUs available, load average, XLA flags (default:
-XLA's own multi-threading) and device.
+caller's core: the small per-frame programs then run without hand-overs between cores).
+Wall-clock figures depend on the machine's load: process CPU time (all threads) is reported
+beside them, with the CPUs available, load average, XLA flags (default: XLA's own
+multi-threading) and device.
 """
 
 from __future__ import annotations
@@ -189,12 +189,15 @@ def numpy_step(npm: dict, particles, log_w, heading, keys, n, rng) -> tuple:
 def _fit(seed: int, iters: int):
     from descriptor.cylindrical import DescriptorParams, describe
     from gpdm_jax.model import fit_model
+    from tracker.params import TrainingParams
+    from tracker.settings import ModelSettings
 
     u = _u(seed)
     dp = DescriptorParams()
     ph = 2 * np.pi * np.arange(N_TRAIN) / PERIOD
     V = np.stack([describe(body(p, 0.0, u), dp).features for p in ph])
-    meta = {"descriptor": {"nz": dp.nz, "na": dp.na, "nr": dp.nr}}
+    training = TrainingParams(evaluations=iters, seed=seed, augment=0)
+    meta = {"settings": ModelSettings(descriptor=dp, training=training).to_record()}
     t0 = time.perf_counter()
     model = fit_model([V], [pose(ph)], latent_dim=6, max_iters=iters, gp_max_iters=iters,
                       seed=seed, metadata=meta, progress=False)
@@ -208,15 +211,12 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
     import jax.numpy as jnp
 
     from descriptor.cylindrical import describe
+    from descriptor.sequence import usable
     from gpdm_jax.model import Model
-    from tracker.tracking import (
-        TrackingParams,
-        VolumeTracker,
-        descriptor_params_of,
-        make_params,
-        observation_from_descriptor,
-        stack_observations,
-    )
+    from tracker.model_arrays import model_arrays
+    from tracker.settings import settings_of
+    from tracker.tracking import TrackingParams, VolumeTracker
+    from tracker.volume_model import observation_from_descriptor, stack_observations
 
     load_before = os.getloadavg()
     if model_path is not None:
@@ -229,12 +229,11 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
     # heading, the back-mapping GP, the pose of the weighted mean latent, exact GP means): the
     # computation the numpy loop repeats.
     tp_default = TrackingParams(n_particles=n_particles, n_psi=n_psi)
-    tp = TrackingParams(n_particles=n_particles, n_psi=n_psi, heading_search="window",
-                        front_back=False, back_mapping="gp", pose_estimate="mean",
-                        gp_tolerance=None)
+    tp = TrackingParams(n_particles=n_particles, n_psi=n_psi, front_back=False,
+                        back_mapping="gp", pose_estimate="mean", gp_tolerance=None)
     default_tracker = VolumeTracker(model, tp_default)
     tracker = VolumeTracker(model, tp)
-    dp = descriptor_params_of(model)
+    dp = settings_of(model).descriptor
     u = _u(seed)
 
     def sequence(b: int):
@@ -242,7 +241,7 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         psi = 0.3 * b + np.radians(1.0) * np.arange(n_frames)
         descs = [describe(body(p, s, u), dp) for p, s in zip(ph, psi, strict=True)]
         obs = [observation_from_descriptor(d, dp.capacity) for d in descs]
-        return stack_observations([o for o, _ in obs]), np.array([v for _, v in obs]), psi
+        return stack_observations(obs), np.array([usable(d) for d in descs]), psi
 
     t0 = time.perf_counter()
     seqs = [sequence(b) for b in range(n_sequences)]
@@ -275,7 +274,7 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
     _, d_compile, d_ms, d_cpu, _, d_err = live(default_tracker)
 
     # (2) plain numpy, same arrays, same frame.
-    p = make_params(model, tp)
+    p = model_arrays(model, tp)
     pca = model.pose_pca
     npm = {"dyn": _np_gp(model.gpdm.dynamics), "obs": _np_gp(model.gpdm.observation),
            "backmap": _np_gp(model.backmap), "pose_gp": _np_gp(model.pose_gp),
@@ -283,7 +282,7 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
            "offsets": np.asarray(tp.psi_offsets()), "bins": (dp.nz, dp.na, dp.nr),
            "components": np.asarray(pca.components), "pca_mean": np.asarray(pca.mean)}
     vm = tracker.filter.model
-    npm["term"] = getattr(vm, "heading_term", "variance")
+    npm["term"] = vm.params.heading_term
     npm["train_V"] = np.asarray(model.backmap.X)
     aux = {"heading": jnp.float32(0.3), "backmap": jnp.zeros(model.latent_dim, jnp.float32),
            "variance": jnp.float32(0.0), "side": jnp.float32(0.0)}

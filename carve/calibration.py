@@ -1,6 +1,6 @@
 """The capture's ``calibration.json``: a set of cameras and the frame rate.
 
-The file (DESIGN.md section 3) is JSON::
+The file (docs/formats.md, "Capture folder") is JSON::
 
     {"units": "m", "up": [0, 0, 1], "fps": 30,
      "cameras": [{"name": "cam0", "width": 1024, "height": 768,
@@ -42,13 +42,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from carve.cameras import Camera, from_projection_matrix
+from carve.files import atomic_text
 
 __all__ = [
     "Calibration",
@@ -293,7 +293,7 @@ def read_calibration(path: str | os.PathLike) -> Calibration:
         path = path / "calibration.json"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such calibration file; write a calibration.json "
-                                "(see DESIGN.md section 3)")
+                                "(see docs/formats.md)")
     try:
         text = path.read_text(encoding="utf-8")
         data = json.loads(text)
@@ -331,20 +331,8 @@ def calibration_to_dict(calibration: Calibration) -> dict:
     }
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_calibration(path: str | os.PathLike, calibration: Calibration) -> None:
-    """Write ``calibration`` as JSON, atomically (temporary file, then ``os.replace``).
+    """Write ``calibration`` as JSON, atomically (:func:`carve.files.atomic_text`).
 
     Floats are written with Python's shortest round-trip repr, so reading the file back gives
     the same matrices bit for bit.
@@ -361,5 +349,5 @@ def write_calibration(path: str | os.PathLike, calibration: Calibration) -> None
     if not path.parent.is_dir():
         raise FileNotFoundError(f"{path.parent}: folder does not exist; create it first")
     text = json.dumps(calibration_to_dict(calibration), indent=1) + "\n"
-    _atomic_write_text(path, text)
+    atomic_text(path, text)
 

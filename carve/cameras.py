@@ -136,7 +136,7 @@ class Camera:
 def world_to_camera(camera: Camera, points: np.ndarray) -> np.ndarray:
     """World points ``(..., 3)`` to camera coordinates ``(..., 3)``."""
     points = np.asarray(points, dtype=np.float64)
-    # einsum: a (n, 3) @ (3, 3).T matmul takes numpy's slow path (4x slower on carving tables).
+    # einsum: a (n, 3) @ (3, 3).T matmul takes numpy's slow path on the carving tables.
     return np.einsum("...j,kj->...k", points, camera.R) + camera.t
 
 

@@ -1,6 +1,6 @@
 """Capture folders: calibrated multi-view silhouettes, optional ground truth and volumes.
 
-A capture (DESIGN.md section 3) is a folder::
+A capture (docs/formats.md, "Capture folder") is a folder::
 
     capture/
       calibration.json                                   see carve.calibration
@@ -52,9 +52,9 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from carve._memory import aligned_empty
 from carve.calibration import Calibration, read_calibration, write_calibration
 from carve.cameras import Camera
-from carve.hull import aligned_empty
 
 if TYPE_CHECKING:  # mocap is imported lazily: capture folders work without ground truth
     from mocap import Motion
@@ -80,7 +80,7 @@ VOLUMES_DIR = "volumes"
 _FRAME_DIGITS = 6
 _MAX_FRAME = 10**_FRAME_DIGITS - 1
 _FRAME_NAME = re.compile(r"^(\d{6})\.png$")
-# 1-bit PNGs: ~2x smaller and faster to encode and decode than 8-bit ones for masks.
+# 1-bit PNGs: smaller, and faster to encode and decode, than 8-bit ones for masks.
 _PNG_PARAMS = [cv2.IMWRITE_PNG_BILEVEL, 1]
 
 
@@ -345,7 +345,7 @@ def open_capture(path: str | os.PathLike, *, threads: int | None = None) -> Capt
     if not calib_path.is_file():
         hint = " (a failed write; run it again)" if root.name.endswith(".partial") else ""
         raise FileNotFoundError(f"{calib_path}: missing, so {root} is not a capture folder"
-                                f"{hint}; write a {CALIBRATION_FILE} (DESIGN.md section 3)")
+                                f"{hint}; write a {CALIBRATION_FILE} (docs/formats.md)")
     calibration = read_calibration(calib_path)
     frames: dict[str, set[int]] = {}
     for cam in calibration.cameras:

@@ -1,4 +1,4 @@
-"""Converters from two public multi-view silhouette sets to capture folders (DESIGN.md section 3).
+"""Converters from two public multi-view silhouette sets to capture folders (docs/formats.md).
 
 Neither data set may be shipped (see ``../shared/data/multiview/*/README.md``); these converters
 let tests and benchmarks use a local copy::

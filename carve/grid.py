@@ -1,13 +1,13 @@
 """Voxel grids: an axis-aligned box of cubic voxels, its occupancy, and the default capture box.
 
 A :class:`VoxelGrid` is a boolean occupancy array ``(nx, ny, nz)`` plus the affine map
-``grid_to_world`` that sends a voxel index ``(i, j, k, 1)`` to its centre in metres (DESIGN.md
-section 3). Voxel ``(0, 0, 0)`` has its *lower corner* at the box's lower corner, so its centre is
-half a voxel inside the box.
+``grid_to_world`` that sends a voxel index ``(i, j, k, 1)`` to its centre in metres
+(docs/formats.md, "Capture folder"). Voxel ``(0, 0, 0)`` has its *lower corner* at the box's
+lower corner, so its centre is half a voxel inside the box.
 
-The default box (DESIGN.md section 4) is the part of space from the floor to 2.2 m that every
-camera sees: :func:`box_from_cameras` samples horizontal planes between the two heights, keeps the
-points that project inside every image in front of every camera, and takes their bounding box.
+The default box is the part of space from the floor to 2.2 m that every camera sees:
+:func:`box_from_cameras` samples horizontal planes between the two heights, keeps the points
+that project inside every image in front of every camera, and takes their bounding box.
 Real rigs need not be centred on the origin (the INRIA rig looks at a point near y = -1.3 m).
 
 Examples
@@ -141,8 +141,8 @@ class VoxelGrid:
     occupancy : (nx, ny, nz) bool
         True where the voxel is inside the visual hull.
     grid_to_world : (4, 4) float64
-        Voxel index ``(i, j, k, 1)`` -> voxel centre in metres (DESIGN.md section 3). Axis-aligned:
-        the upper-left block is ``voxel * I``.
+        Voxel index ``(i, j, k, 1)`` -> voxel centre in metres (docs/formats.md).
+        Axis-aligned: the upper-left block is ``voxel * I``.
     voxel : float
         Voxel edge (m).
     flat_indices : (n_occupied,) int64, optional
@@ -262,8 +262,8 @@ def surface_mask(occupancy: np.ndarray) -> np.ndarray:
 
 
 def surface_voxels(grid: VoxelGrid) -> np.ndarray:
-    """(n_surface, 3) int64 indices of the surface voxels of ``grid`` (DESIGN.md section 4), in
-    C order.
+    """(n_surface, 3) int64 indices of the surface voxels of ``grid`` (occupied, with an empty
+    6-neighbour: :func:`surface_mask`), in C order.
 
     Looks up the 6 neighbours of each occupied voxel only, so it costs little on a large, mostly
     empty grid.

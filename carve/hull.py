@@ -30,7 +30,7 @@ a valid flag per voxel) plus the small per-cell tables (one pyramid index per ce
 grid index per level-1 cell); about 132 MiB for the default 3.6 x 3.6 x 2.2 m box of an
 8-camera ring at 2 cm (:meth:`CarvingTables.nbytes`).
 
-Speed notes (XLA:CPU, measured): the kernel gathers per *cell*, not per voxel (a level-1
+Speed notes (XLA:CPU): the kernel gathers per *cell*, not per voxel (a level-1
 cell's 64 pixel indices per view are one contiguous block, its grid indices are a base plus a
 static offset); a 2 x 2 block of pyramid cells is one read of a precomputed "window" level; the
 pyramid reads the silhouettes once (see :mod:`carve._kernels` for what XLA would otherwise
@@ -59,12 +59,14 @@ Examples
 from __future__ import annotations
 
 import math
+import numbers
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from carve._memory import ALIGNMENT, aligned_empty
 from carve.cameras import Camera, project
 from carve.grid import GridSpec, VoxelGrid, box_from_cameras, surface_voxels
 
@@ -77,8 +79,6 @@ __all__ = [
     "carve_batch",
     "carve_dense",
     "carve_indices",
-    "carve_occupancy",
-    "aligned_empty",
     "device_silhouettes",
     "surface_voxels",
     "voxel_pixels",
@@ -112,18 +112,23 @@ class CarvingParams:
         Volume (m^3) of the surviving cells the kernel holds at levels 1, 2, 3, ... (the last
         value repeats). The kernel always processes the full capacity, so this trades speed for
         the hull size a frame may have before growing (``max_growth``). The default
-        ``(0.32, 6.0, 16.0)`` holds a person in tight clothing in an 8-camera ring (the
-        simulated 1024 x 768 capture of benchmarks/end_to_end.py needs up to 0.27 m^3 of 8 cm
-        cells and 4.9 m^3 of 32 cm cells at 2 cm voxels); a bigger hull grows the overflowing
-        level once (one recompilation). The level-1 capacity is most of the kernel's cost:
-        0.5 m^3 cost 3.6 ms a frame there against 2.8 ms for 0.3 m^3 (2-core CPU, load 7).
+        ``(0.32, 6.0, 16.0)`` holds a person in tight clothing in an 8-camera ring at 2 cm
+        voxels; a bigger hull grows the overflowing level once (one recompilation). The
+        level-1 capacity is most of the kernel's cost, so it is kept just above what a person
+        needs (docs/results.md, "Measurements behind the design choices").
     z_range : (float, float)
-        Heights of the default box (DESIGN.md section 4).
+        Heights (m) of the default box (:func:`carve.grid.box_from_cameras`).
     max_growth : int
         When a frame overflows the capacities, grow those of the levels that overflowed to a
         quarter more than the frame needed, at least doubling them (one recompilation, then
         the fast path again), up to this many times in all before falling back to dense
         carving with a :class:`CapacityWarning` (default 3).
+    voxel : float
+        Voxel edge in metres (default 0.02).
+    max_missing : int
+        A voxel survives when at most this many of the cameras that see it show background
+        there (default 0: the strict visual hull; more tolerates noisy masks). Checked against
+        the rig's camera count when the tables are built.
     """
 
     min_views: int = 2
@@ -133,9 +138,15 @@ class CarvingParams:
     capacity: tuple[float, ...] = (0.32, 6.0, 16.0)
     z_range: tuple[float, float] = (0.0, 2.2)
     max_growth: int = 3
+    voxel: float = 0.02
+    max_missing: int = 0
 
     def __post_init__(self) -> None:
         checks = [
+            (isinstance(self.voxel, numbers.Real) and 0.001 <= self.voxel <= 1.0,
+             f"voxel must be an edge in metres in [0.001, 1], got {self.voxel!r}"),
+            (isinstance(self.max_missing, numbers.Integral) and self.max_missing >= 0,
+             f"max_missing must be a whole number >= 0, got {self.max_missing!r}"),
             (int(self.max_growth) >= 0, "max_growth must be >= 0"),
             (int(self.min_views) >= 1, "min_views must be >= 1"),
             (int(self.block) >= 2, "block must be >= 2"),
@@ -151,6 +162,8 @@ class CarvingParams:
             if not ok:
                 raise ValueError(f"CarvingParams: {message}")
         object.__setattr__(self, "capacity", tuple(float(c) for c in self.capacity))
+        object.__setattr__(self, "voxel", float(self.voxel))
+        object.__setattr__(self, "max_missing", int(self.max_missing))
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,7 +251,7 @@ def voxel_pixels(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.nda
 def build_tables(
     cameras: Sequence[Camera],
     box: Sequence[float] | None = None,
-    voxel: float = 0.02,
+    voxel: float | None = None,
     params: CarvingParams | None = None,
 ) -> CarvingTables:
     """Build the per-rig carving tables.
@@ -249,9 +262,11 @@ def build_tables(
         The rig, in the order of the silhouettes' first axis.
     box : (6,) float, optional
         ``(x0, y0, z0, x1, y1, z1)`` in metres; default :func:`carve.grid.box_from_cameras`.
-    voxel : float
-        Voxel edge (m), default 0.02.
+    voxel : float, optional
+        Voxel edge (m); overrides ``params.voxel``.
     params : CarvingParams, optional
+        Default ``CarvingParams()``; stored in the tables (its ``max_missing`` is the carving
+        default).
 
     Returns
     -------
@@ -260,9 +275,15 @@ def build_tables(
     import jax.numpy as jnp
 
     params = CarvingParams() if params is None else params
+    if voxel is not None:
+        params = replace(params, voxel=voxel)
+    voxel = params.voxel
     cams = tuple(cameras)
     if len(cams) == 0:
         raise ValueError("build_tables: no cameras; check calibration.json")
+    if params.max_missing >= len(cams):
+        raise ValueError(f"max_missing must be in [0, {len(cams) - 1}] for {len(cams)} views, "
+                         f"got {params.max_missing}")
     if box is None:
         box = box_from_cameras(cams, z_range=params.z_range, spacing=min(voxel, 0.05))
     spec = GridSpec.from_box(box, voxel=voxel)
@@ -442,8 +463,8 @@ def _check_silhouettes(silhouettes, tables: CarvingTables, batch: bool) -> np.nd
     return sils
 
 
-def _max_missing(max_missing: int, tables: CarvingTables) -> int:
-    k = int(max_missing)
+def _max_missing(max_missing: int | None, tables: CarvingTables) -> int:
+    k = int(tables.params.max_missing if max_missing is None else max_missing)
     if not 0 <= k < tables.n_views:
         raise ValueError(
             f"max_missing must be in [0, {tables.n_views - 1}] for {tables.n_views} views, got "
@@ -470,24 +491,6 @@ def _grids(occ: np.ndarray, tables: CarvingTables, flats=None) -> tuple[VoxelGri
         else:
             grids.append(VoxelGrid(o, g2w, spec.voxel))
     return tuple(grids)
-
-
-#: Byte alignment at which XLA:CPU takes a host array without copying it.
-ALIGNMENT = 64
-
-
-def aligned_empty(shape: Sequence[int], dtype=bool) -> np.ndarray:
-    """An uninitialised C-ordered array whose data starts on a :data:`ALIGNMENT` boundary.
-
-    Silhouettes decoded into such an array reach the carving kernel without a copy (numpy's
-    own allocations are 16-byte aligned, and JAX copies those: 4.4 ms for one frame of
-    8 x 1024 x 768 masks against 0.1 ms aligned, 2-core CPU, load 4).
-    """
-    dtype = np.dtype(dtype)
-    n = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-    raw = np.empty(n + ALIGNMENT, dtype=np.uint8)
-    start = -raw.ctypes.data % ALIGNMENT
-    return raw[start:start + n].view(dtype).reshape(tuple(shape))
 
 
 def _words(silhouettes: np.ndarray, copy: bool) -> np.ndarray:
@@ -517,7 +520,7 @@ def device_silhouettes(silhouettes: np.ndarray):
     return jax.device_put(_words(silhouettes, copy=True))
 
 
-def carve_indices(silhouettes, tables: CarvingTables, *, max_missing: int = 0):
+def carve_indices(silhouettes, tables: CarvingTables, *, max_missing: int | None = None):
     """The jitted coarse-to-fine pass alone, on device data (what the benchmarks time).
 
     Parameters
@@ -525,7 +528,8 @@ def carve_indices(silhouettes, tables: CarvingTables, *, max_missing: int = 0):
     silhouettes : (n_frames, n_views, H, ceil(W / 4)) uint32 jax.Array
         From :func:`device_silhouettes`.
     tables : CarvingTables
-    max_missing : int
+    max_missing : int, optional
+        Default ``tables.params.max_missing``.
 
     Returns
     -------
@@ -536,7 +540,7 @@ def carve_indices(silhouettes, tables: CarvingTables, *, max_missing: int = 0):
     """
     import jax.numpy as jnp
 
-    indices, counts = _carve_levels(silhouettes, tables, max_missing)
+    indices, counts = _carve_levels(silhouettes, tables, _max_missing(max_missing, tables))
     return indices, jnp.any(counts > jnp.asarray(tables.caps, jnp.int32), axis=-1)
 
 
@@ -552,24 +556,6 @@ def _carve_levels(silhouettes, tables: CarvingTables, max_missing: int):
         tables.rects, tile=int(tables.params.tile), block=int(tables.params.block),
         caps=tables.caps, grid_shape=tables.spec.shape,
     )
-
-
-def carve_occupancy(silhouettes: np.ndarray, tables: CarvingTables, *, max_missing: int = 0
-                    ) -> np.ndarray:
-    """Coarse-to-fine carving of a batch, as one array.
-
-    Parameters
-    ----------
-    silhouettes : (n_frames, n_views, H, W) bool
-    tables : CarvingTables
-    max_missing : int
-        Cameras that may disagree (see the module docstring).
-
-    Returns
-    -------
-    (n_frames, nx, ny, nz) bool
-    """
-    return _carve(silhouettes, tables, max_missing)[0]
 
 
 def _carve(silhouettes, tables: CarvingTables, max_missing: int):
@@ -643,7 +629,7 @@ def _dense(sils: np.ndarray, tables: CarvingTables, k: int) -> np.ndarray:
     return np.asarray(occ)
 
 
-def carve_batch(silhouettes: np.ndarray, tables: CarvingTables, *, max_missing: int = 0
+def carve_batch(silhouettes: np.ndarray, tables: CarvingTables, *, max_missing: int | None = None
                 ) -> tuple[VoxelGrid, ...]:
     """Carve a batch of frames in one jitted call.
 
@@ -663,13 +649,14 @@ def carve_batch(silhouettes: np.ndarray, tables: CarvingTables, *, max_missing: 
     return _grids(occ, tables, flats)
 
 
-def carve(silhouettes: np.ndarray, tables: CarvingTables, *, max_missing: int = 0) -> VoxelGrid:
+def carve(silhouettes: np.ndarray, tables: CarvingTables, *, max_missing: int | None = None
+          ) -> VoxelGrid:
     """Carve one frame: ``silhouettes (n_views, H, W) bool`` -> :class:`VoxelGrid`."""
     sils = _check_silhouettes(silhouettes, tables, batch=False)
     return carve_batch(sils[None], tables, max_missing=max_missing)[0]
 
 
-def carve_dense(silhouettes: np.ndarray, tables: CarvingTables, *, max_missing: int = 0
+def carve_dense(silhouettes: np.ndarray, tables: CarvingTables, *, max_missing: int | None = None
                 ) -> VoxelGrid:
     """Carve one frame by testing every voxel (no coarse pass); the exact fallback."""
     sils = _check_silhouettes(silhouettes, tables, batch=False)

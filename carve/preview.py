@@ -1,24 +1,42 @@
 """A picture of a carved hull for a person to check: surface voxels from three viewpoints.
 
-Each surface voxel is a dot coloured by its descriptor bin (azimuth bin as the hue, height bin
-as alternating light and dark), seen from the front (x-z), the side (y-z) and above (x-y).
-Drawn with matplotlib's Agg backend and written atomically.
+Each surface voxel (:func:`carve.grid.surface_voxels`) is a dot, seen from the front (x-z),
+the side (y-z) and above (x-y), far dots drawn first so the near surface is on top. The dots
+are coloured by height unless the caller gives a colour per surface voxel (for the descriptor's
+bins: :func:`descriptor.cylindrical.bin_colours`), so this module needs nothing above
+:mod:`carve`. It draws on its own :class:`matplotlib.figure.Figure` (no pyplot, no backend
+change: a notebook's inline plots are left alone) and writes the PNG atomically.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from carve.grid import VoxelGrid
+from carve.files import atomic_output
+from carve.grid import VoxelGrid, surface_voxels
 
 __all__ = ["write_preview"]
 
+_VIEWS = (("front (x, z)", 0, 2), ("side (y, z)", 1, 2), ("top (x, y)", 0, 1))
 
-def write_preview(grid: VoxelGrid, path: str | os.PathLike, *, params=None,
+
+def _height_colours(points: np.ndarray) -> np.ndarray:
+    """(n, 3) RGB in [0, 1]: the viridis colour of each point's height within the hull."""
+    from matplotlib import colormaps
+
+    if len(points) == 0:
+        return np.zeros((0, 3))
+    z = points[:, 2]
+    span = z.max() - z.min()
+    t = (z - z.min()) / span if span > 0 else np.zeros_like(z)
+    return colormaps["viridis"](t)[:, :3]
+
+
+def write_preview(grid: VoxelGrid, path: str | os.PathLike, *,
+                  colours: np.ndarray | None = None, legend: str | None = None,
                   title: str | None = None) -> Path:
     """Draw ``grid``'s surface voxels into the PNG ``path`` (atomically).
 
@@ -27,34 +45,37 @@ def write_preview(grid: VoxelGrid, path: str | os.PathLike, *, params=None,
     grid : VoxelGrid
     path : path-like
         A ``.png`` file; its folder must exist.
-    params : descriptor.DescriptorParams, optional
-        The bins to colour by (default 5 x 16 x 2).
+    colours : (n_surface, 3) float in [0, 1], optional
+        RGB of each surface voxel, in the order of :func:`carve.grid.surface_voxels`; default:
+        by height.
+    legend : str, optional
+        What the colours mean, for the default title (default ``"colour = height"``).
     title : str, optional
+        The whole title instead of the default (voxel counts, voxel edge and ``legend``).
+
+    Returns
+    -------
+    Path
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
     from matplotlib.figure import Figure
-
-    from descriptor.cylindrical import DescriptorParams, voxel_bins
 
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise ValueError(f"{path}: the preview must be a .png file")
     if not path.parent.is_dir():
         raise FileNotFoundError(f"{path.parent}: no such folder for the preview; create it")
-    params = DescriptorParams() if params is None else params
-    indices, bins = voxel_bins(grid, params)
+    indices = surface_voxels(grid)
     m = grid.grid_to_world
     pts = indices.astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+    if colours is None:
+        colours = _height_colours(pts)
+        legend = "colour = height" if legend is None else legend
+    colours = np.asarray(colours, dtype=np.float64)
+    if colours.shape != (len(pts), 3):
+        raise ValueError(f"colours must be (n_surface, 3) = ({len(pts)}, 3) RGB, got shape "
+                         f"{colours.shape}")
     fig = Figure(figsize=(12, 4.5), dpi=100)
-    views = (("front (x, z)", 0, 2), ("side (y, z)", 1, 2), ("top (x, y)", 0, 1))
-    hue = bins[:, 1] / max(params.na - 1, 1)
-    shade = 0.55 + 0.45 * (bins[:, 0] % 2)
-    import matplotlib.cm as cm
-
-    colours = cm.hsv(hue)[:, :3] * shade[:, None] if len(bins) else np.zeros((0, 3))
-    for n, (name, a, b) in enumerate(views):
+    for n, (name, a, b) in enumerate(_VIEWS):
         ax = fig.add_subplot(1, 3, n + 1)
         if len(pts):
             # Draw far points first so the near surface is on top.
@@ -65,16 +86,10 @@ def write_preview(grid: VoxelGrid, path: str | os.PathLike, *, params=None,
         ax.set_title(name)
         ax.set_xlabel("xyz"[a] + " (m)")
         ax.set_ylabel("xyz"[b] + " (m)")
-    n_occ = grid.n_occupied
-    fig.suptitle(title or f"{n_occ} occupied voxels, {len(pts)} on the surface, "
-                 f"{grid.voxel * 100:g} cm; colour = descriptor azimuth bin, shade = height bin")
+    default = (f"{grid.n_occupied} occupied voxels, {len(pts)} on the surface, "
+               f"{grid.voxel * 100:g} cm" + (f"; {legend}" if legend else ""))
+    fig.suptitle(title or default)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_output(path) as tmp:
         fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path

@@ -1,18 +1,19 @@
-"""Carved volumes on disk: ``volumes/<frame, 6 digits>.npz`` (DESIGN.md section 3).
+"""Carved volumes on disk: ``volumes/<frame, 6 digits>.npz`` (docs/formats.md).
 
 Each file holds ``occupancy (nx, ny, nz) bool`` and ``grid_to_world (4, 4) float64`` (voxel
-index ``(i, j, k, 1)`` -> centre in metres) plus ``voxel`` (m). Writes are atomic: a temporary
-name in the same folder, then ``os.replace``.
+index ``(i, j, k, 1)`` -> centre in metres) plus ``voxel`` (m). Writes are atomic
+(:func:`carve.files.atomic_output`).
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from carve.files import atomic_output
 from carve.grid import VoxelGrid
 
 __all__ = ["volume_path", "write_volume", "read_volume"]
@@ -28,16 +29,10 @@ def volume_path(folder: str | os.PathLike, frame: int) -> Path:
 def write_volume(path: str | os.PathLike, grid: VoxelGrid) -> Path:
     """Write ``grid`` to ``path`` (.npz, compressed) atomically; creates the parent folder."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz.tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, occupancy=grid.occupancy, grid_to_world=grid.grid_to_world,
-                                voxel=np.float64(grid.voxel))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        # A file object: np.savez_compressed would append ".npz" to a name without it.
+        np.savez_compressed(f, occupancy=grid.occupancy, grid_to_world=grid.grid_to_world,
+                            voxel=np.float64(grid.voxel))
     return path
 
 
@@ -67,6 +62,7 @@ def carve_capture(
     box=None,
     max_missing: int = 0,
     preview: str | os.PathLike | None = None,
+    preview_colours: Callable[[VoxelGrid], tuple[np.ndarray, str]] | None = None,
     batch: int = 8,
     progress: bool = True,
 ) -> dict:
@@ -81,6 +77,9 @@ def carve_capture(
         As :func:`carve.hull.build_tables` and :func:`carve.hull.carve`.
     preview : path-like, optional
         A PNG of the first non-empty frame's surface voxels (:mod:`carve.preview`).
+    preview_colours : callable, optional
+        ``grid -> (colours (n_surface, 3), legend)`` for the preview (e.g.
+        :func:`descriptor.cylindrical.bin_colours`); default: coloured by height.
     batch : int
         Frames per jitted call.
     progress : bool
@@ -131,8 +130,11 @@ def carve_capture(
     if preview is not None:
         from carve.preview import write_preview
 
-        write_preview(shown if shown is not None else carve_batch(
-            np.zeros((1, tables.n_views, *tables.image_shape), bool), tables)[0], preview)
+        if shown is None:
+            shown = carve_batch(np.zeros((1, tables.n_views, *tables.image_shape), bool),
+                                tables)[0]
+        colours, legend = (None, None) if preview_colours is None else preview_colours(shown)
+        write_preview(shown, preview, colours=colours, legend=legend)
     return {
         "n_frames": len(occupied),
         "n_empty": int(sum(n == 0 for n in occupied)),

@@ -1,9 +1,9 @@
-"""The cylindrical volume descriptor (DESIGN.md section 5) and its batched azimuth rotations.
+"""The cylindrical volume descriptor and its batched azimuth rotations.
 
 The reference axis is the vertical line through the centroid of the occupied voxels. Every
 surface voxel goes to cylindrical coordinates about that axis and is counted in one of
-``nz x na x nr`` bins (default 5 x 16 x 2 = 160 features; the seed's "180-D" is the
-inconsistency DESIGN.md mentions: 5 x 16 x 2 is 160):
+``nz x na x nr`` bins (default 5 x 16 x 2 = 160 features, ``D`` in docs/glossary.md; the seed
+paper's "180-D" does not match its own 5 x 16 x 2 bins):
 
 - **height**: relative to the body's own extent: ``h = (z - z_low) / (z_high - z_low)`` where
   ``[z_low, z_high]`` spans the occupied voxels (voxel faces, not centres), ``nz`` equal bins of
@@ -53,6 +53,7 @@ from carve.grid import VoxelGrid, occupied_axes_and_surface, surface_voxels
 
 __all__ = [
     "DescriptorParams", "Descriptor", "describe", "rotate", "rotate_batch", "rotation_steps",
+    "voxel_bins", "bin_colours", "write_bin_preview",
 ]
 
 
@@ -375,3 +376,47 @@ def voxel_bins(grid: VoxelGrid, params: DescriptorParams | None = None
     hbin = base // (params.na * params.nr)
     rbin = base % params.nr
     return surface_voxels(grid), np.stack([hbin, np.asarray(abin, np.int64), rbin], axis=-1)
+
+
+#: What :func:`bin_colours` shows, for a picture's title.
+BIN_COLOUR_LEGEND = "colour = descriptor azimuth bin, shade = height bin"
+
+
+def bin_colours(grid: VoxelGrid, params: DescriptorParams | None = None
+                ) -> tuple[np.ndarray, str]:
+    """An RGB colour per surface voxel that shows its descriptor bin, for
+    :func:`carve.preview.write_preview`.
+
+    Parameters
+    ----------
+    grid : VoxelGrid
+    params : DescriptorParams, optional
+        The bins (default 5 x 16 x 2).
+
+    Returns
+    -------
+    colours : (n_surface, 3) float64 in [0, 1]
+        The azimuth bin as the hue, the height bin as alternating light and dark; in the order
+        of :func:`carve.grid.surface_voxels`.
+    legend : str
+        :data:`BIN_COLOUR_LEGEND`.
+    """
+    from matplotlib import colormaps
+
+    params = DescriptorParams() if params is None else params
+    _, bins = voxel_bins(grid, params)
+    if len(bins) == 0:
+        return np.zeros((0, 3)), BIN_COLOUR_LEGEND
+    hue = bins[:, 1] / max(params.na - 1, 1)
+    shade = 0.55 + 0.45 * (bins[:, 0] % 2)
+    return colormaps["hsv"](hue)[:, :3] * shade[:, None], BIN_COLOUR_LEGEND
+
+
+def write_bin_preview(grid: VoxelGrid, path, params: DescriptorParams | None = None, *,
+                      title: str | None = None):
+    """:func:`carve.preview.write_preview` of ``grid`` coloured by :func:`bin_colours`;
+    returns the PNG's path."""
+    from carve.preview import write_preview
+
+    colours, legend = bin_colours(grid, params)
+    return write_preview(grid, path, colours=colours, legend=legend, title=title)

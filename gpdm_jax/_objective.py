@@ -74,12 +74,10 @@ def _triu_inverse(U: jax.Array, base: int = 192) -> jax.Array:
 
     ``[[A, C], [0, B]]^-1 = [[A^-1, -A^-1 C B^-1], [0, B^-1]]``: the work goes into plain
     matrix products, which XLA's CPU backend runs several times faster than one triangular
-    solve with n right-hand sides (n = 350, one core: ~1 ms against ~4 ms); blocks of at most
-    ``base`` rows use a triangular solve. One level (two 175-row solves at n = 350) runs as fast
-    as two levels (four 88-row solves) and compiles to half the kernels: 0.4 against 0.7 s of
-    compile for Cholesky + inverse, ~7 ms either way (one core, under load). Measured on the
-    175-row blocks alone, two levels were faster (see :func:`_logdet_inverse`, which uses
-    ``base=100``).
+    solve with n right-hand sides; blocks of at most ``base`` rows use a triangular solve. The
+    default ``base`` gives one level at n = 350 (as fast as two, half the kernels to compile);
+    :func:`_logdet_inverse` uses ``base=100`` on its half-size blocks (docs/results.md,
+    "Measurements behind the design choices").
     """
     n = U.shape[0]
     if n <= base:
@@ -97,11 +95,9 @@ def _logdet_inverse(K: jax.Array, base: int = 100) -> tuple[jax.Array, jax.Array
     2 x 2 blocks of the triangular ``U^-1 = [[P, E], [0, Q]]``:
     ``[[P P^T + E E^T, E Q^T], [Q E^T, Q Q^T]]``, four half-size products instead of the dense
     product's eight (it skips the zero block and the symmetric half); the result is exactly
-    symmetric. At n = 350: 3.8 against 4.8 ms for Cholesky + inverse (single-thread flags, load 1.5,
-    interleaved medians). The blocks P, Q are inverted with :func:`_triu_inverse` at the same
-    ``base``: for a 175-row block two levels (88-row solves) took 0.52 against 0.96 ms for
-    one triangular solve (load 2.4, interleaved medians of 100), because XLA:CPU's triangular
-    solve runs at about a fifth of its matrix product's rate.
+    symmetric, and faster than the dense product. The blocks P, Q are inverted with
+    :func:`_triu_inverse` at the same ``base`` (two levels on a 175-row block), because
+    XLA:CPU's triangular solve is much slower than its matrix product (docs/results.md).
     """
     n = K.shape[0]
     L = jnp.linalg.cholesky(K)
@@ -125,10 +121,10 @@ def _chol_logdet_quad(K: jax.Array, B: jax.Array):
     out (Rasmussen & Williams 2006, eq. 5.9) rather than traced through the Cholesky factor
     (whose traced derivative costs two n x n triangular solves, XLA's slowest dense operation
     here): ``d log|K| = tr(K^-1 dK)`` and ``d q_k = 2 a_k^T db_k - a_k^T dK a_k`` with
-    ``a = K^-1 B``. The GPDM objective + gradient at N = 350, D = 160 took about half the time
-    (one core, measured). The gradient needs the whole K^-1 (every entry of dK/dX contributes);
-    it is formed from the Cholesky factor (:func:`_logdet_inverse`), never used to solve for
-    the value. :func:`gpdm_terms` differentiates through this; the objective itself has its own
+    ``a = K^-1 B``, a large saving on the GPDM objective + gradient (docs/results.md). The
+    gradient needs the whole K^-1 (every entry of dK/dX contributes); it is formed from the
+    Cholesky factor (:func:`_logdet_inverse`), never used to solve for the value.
+    :func:`gpdm_terms` differentiates through this; the objective itself has its own
     whole-gradient rule (:func:`neg_log_posterior_and_terms`).
     """
     L = jnp.linalg.cholesky(K)
@@ -143,7 +139,7 @@ def _chol_logdet_quad_jvp(primals, tangents):
     logdet, Kinv = _logdet_inverse(K)
     # The gradient needs K^-1 anyway, so the quadratic forms come from it with one matrix
     # product instead of a triangular solve with p right-hand sides (XLA:CPU's triangular solve
-    # is several times slower than its product; the values agree to rounding, ~1e-15 relative).
+    # is several times slower than its product; the values agree to rounding).
     A = Kinv @ B
     out = (logdet, jnp.sum(B * A, axis=0))
     d_logdet = jnp.sum(Kinv * dK)
@@ -338,9 +334,8 @@ def neg_log_posterior_and_terms(
     """``(f, terms)``: the negative log posterior and :func:`gpdm_terms` (same arguments).
 
     Reverse-mode differentiable in ``X``, ``obs``, ``dyn`` and ``log_w`` through the written-out
-    gradient of :func:`_terms_and_gradient`: value + gradient at N = 350, D = 160, d = 6 took a
-    median 14.8 against 17.3 ms for autodiff of :func:`gpdm_terms` with the same inverse
-    (benchmarks/gpdm.py, interleaved, load ~4). The terms are values only: differentiating one
+    gradient of :func:`_terms_and_gradient`, faster than autodiff of :func:`gpdm_terms` with
+    the same inverse (docs/results.md). The terms are values only: differentiating one
     of them, or f w.r.t. the data or a constant, raises ``TypeError`` (use :func:`gpdm_terms`).
     """
     terms = gpdm_terms(

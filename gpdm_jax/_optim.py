@@ -113,15 +113,12 @@ _OPTIONS: dict[str, Any] = {}
 _TAGS: frozenset = frozenset()
 
 
-# XLA:CPU options for the solver's programs. XLA's older elemental emitters compile the GPDM
-# chunk in about half the time of its default MLIR fusion emitters (compile CPU seconds 4.8
-# against 10.4, N = 350, one core, load ~5) at the same run time: the step's time goes into
-# matrix products and LAPACK calls, not into the generated elementwise kernels. LLVM
-# optimisation level 1 instead of 2 takes another ~15% off (GPDM fit, N = 350, budget 300:
-# compile CPU seconds 2.86 / 2.93 / 3.13 against 3.33 / 3.48 / 3.68, run 4.46 / 4.30 / 4.37
-# against 4.44 / 3.49 / 5.21 s, interleaved, load ~3.2); level 0 compiles in 1.4 s but runs
-# the elementwise kernels half as fast (run 9.3 s). A jaxlib that no longer knows an option
-# compiles with its defaults.
+# XLA:CPU options for the solver's programs, chosen for compile time: the step's time goes into
+# matrix products and LAPACK calls, not into the generated elementwise kernels, so XLA's older
+# elemental emitters (instead of its default MLIR fusion emitters) and LLVM optimisation level 1
+# (instead of 2) compile the GPDM chunk faster at the same run time; level 0 would slow the
+# elementwise kernels down (docs/results.md, "Measurements behind the design choices"). A
+# jaxlib that no longer knows an option compiles with its defaults.
 CPU_COMPILER_OPTIONS: dict[str, Any] = {
     "xla_cpu_use_fusion_emitters": False,
     "xla_backend_optimization_level": 1,

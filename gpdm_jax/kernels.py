@@ -57,8 +57,8 @@ def sq_dist(X: jax.Array, X2: jax.Array) -> jax.Array:
 
     Formed as ``|x|^2 + |x'|^2 - 2 x.x'`` (one matrix product, clamped at 0): forward and
     gradient cost O(n m) plus a product, against O(n m q) memory traffic for explicit
-    differences (3x faster for the GPDM's 350 x 350 x 6, gradient included). The cancellation
-    error is ~1e-16 |x|^2, far below the 1e-10 agreement with the reference objective.
+    differences. The cancellation error is ~1e-16 |x|^2, far below the 1e-10 agreement with the
+    reference objective.
     """
     s1 = jnp.sum(X * X, axis=-1)
     s2 = jnp.sum(X2 * X2, axis=-1)

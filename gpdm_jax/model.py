@@ -94,13 +94,19 @@ class Model:
         k = self.pose_pca.n_components
         kept = float(ev[:k].sum() / ev.sum()) if ev.sum() > 0 else 0.0
         lines.append(f"pose PCA: {k} components keep {100 * kept:.1f}% of the variance")
-        for name, st in self.metadata.get("training", {}).get("stages", {}).items():
+        training = self.metadata.get("training", {})
+        for name, st in training.get("stages", {}).items():
+            if name == "gpdm" and "evaluations" in st:
+                lines.append(_gpdm_fit_line(st, training.get("max_iters")))
+                st = {k: v for k, v in st.items()
+                      if k not in _GPDM_FIT_KEYS or isinstance(v, dict)}
             bits = [
                 f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                 for k, v in st.items()
                 if not isinstance(v, dict)
             ]
-            lines.append(f"{name}: " + ", ".join(bits))
+            if bits:
+                lines.append(f"{name}: " + ", ".join(bits))
             for hk, hv in st.items():
                 if isinstance(hv, dict):
                     lines.append(f"  {hk}: " + ", ".join(f"{a}={b:.4g}" for a, b in hv.items()))
@@ -153,28 +159,20 @@ class Model:
         """
         path = Path(path)
         if not path.is_file():
-            raise FileNotFoundError(f"{path}: no such model file; train one with `volpose train`")
+            what = "is a folder, not a model file" if path.is_dir() else "no such model file"
+            raise FileNotFoundError(f"{path}: {what}; train one with `volpose train`")
         fix = "re-create it with `volpose train`"
-        try:
-            # Open the file ourselves so it is closed even when np.load fails half-way.
-            with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-            raise ValueError(
-                f"{path}: not a readable model file (truncated or corrupt: {exc}); {fix}"
-            ) from exc
-        if "header" not in arrays:
-            raise ValueError(f"{path}: not a volpose model file (no header); {fix}")
+        arrays = _read_arrays(path)
         try:
             header = json.loads(str(arrays.pop("header")))
             body_json = header["body"]
             body = json.loads(body_json)
+            if not isinstance(body, dict):
+                raise TypeError(f"the header body is a {type(body).__name__}, not a mapping")
         except (json.JSONDecodeError, KeyError, TypeError) as exc:
             raise ValueError(f"{path}: model header is unreadable ({exc}); {fix}") from exc
         if body.get("format") != FORMAT_NAME:
-            raise ValueError(
-                f"{path}: not a volpose model file (format {body.get('format')!r}); {fix}"
-            )
+            raise _not_a_model(path, f"format {body.get('format')!r}")
         if body.get("version") != FORMAT_VERSION:
             raise ValueError(
                 f"{path}: model format version {body.get('version')!r}, this volpose reads "
@@ -210,6 +208,29 @@ class Model:
         }
 
 
+#: Keys of the GPDM stage record that :func:`_gpdm_fit_line` reports.
+_GPDM_FIT_KEYS = ("iterations", "evaluations", "evaluation_budget", "converged",
+                  "objective_start", "objective", "compile_s", "run_s")
+
+
+def _gpdm_fit_line(st: dict, budget: int | None) -> str:
+    """What the GPDM fit did, in the terms of its budget (objective-and-gradient evaluations)."""
+    budget = st.get("evaluation_budget", budget)
+    used = f"{st['evaluations']}" + (f" of {budget}" if budget is not None else "")
+    steps = f" ({st['iterations']} accepted steps)" if "iterations" in st else ""
+    if st.get("converged"):
+        how = f"converged after {used} objective-and-gradient evaluations{steps}"
+    else:
+        how = (f"{used} objective-and-gradient evaluations{steps}: the budget ended the fit "
+               "before it converged")
+    bits = [f"gpdm: {how}"]
+    if "objective_start" in st and "objective" in st:
+        bits.append(f"objective {st['objective_start']:.6g} -> {st['objective']:.6g}")
+    if "compile_s" in st and "run_s" in st:
+        bits.append(f"compile {st['compile_s']:.1f} s, run {st['run_s']:.1f} s")
+    return "; ".join(bits)
+
+
 def _digest(body_json: str, arrays: dict[str, np.ndarray]) -> str:
     h = hashlib.sha256(body_json.encode())
     for name in sorted(arrays):
@@ -217,6 +238,57 @@ def _digest(body_json: str, arrays: dict[str, np.ndarray]) -> str:
         h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
         h.update(a.tobytes())
     return h.hexdigest()
+
+
+class _NotAModel(ValueError):
+    """A file that is not a volpose model at all (not a damaged one)."""
+
+
+def _not_a_model(path: Path, why: str) -> _NotAModel:
+    return _NotAModel(f"{path}: not a volpose model file ({why}); train one with `volpose train`")
+
+
+def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+    """Every array of the model file ``path``, read without unpickling anything.
+
+    A file that is not an ``.npz`` archive, or holds no ``header``, or holds arrays of Python
+    objects (which only pickle could read) is refused as not a model file; a damaged archive as
+    truncated or corrupt. Messages never suggest loading with pickle.
+    """
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":
+        kind = "an empty file" if not magic else "not a .npz archive"
+        raise _not_a_model(path, kind)
+    damaged = (
+        f"{path}: not a readable model file (truncated or corrupt: {{}}); "
+        "re-create it with `volpose train`"
+    )
+    arrays: dict[str, np.ndarray] = {}
+    try:
+        # Open the file ourselves so it is closed even when np.load fails half-way.
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as npz:
+            names = list(npz.files)
+            if "header" not in names:
+                hint = ": a descriptor file from `volpose describe`" if (
+                    "descriptors" in names) else ""
+                shown = ", ".join(names[:6]) + (", ..." if len(names) > 6 else "")
+                raise _not_a_model(path, f"no header; it holds {shown or 'no arrays'}{hint}")
+            for name in names:
+                try:
+                    arrays[name] = npz[name]
+                except ValueError as exc:
+                    if "pickle" not in str(exc) and "Object arrays" not in str(exc):
+                        raise
+                    raise _not_a_model(
+                        path, f"array {name!r} holds Python objects, which no model file "
+                        "does") from None
+    except _NotAModel:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+        reason = "unreadable archive" if "pickle" in str(exc) else str(exc) or type(exc).__name__
+        raise ValueError(damaged.format(reason)) from exc
+    return arrays
 
 
 def _gp_to_arrays(name: str, post: GPPosterior, arrays: dict[str, np.ndarray]) -> dict:
@@ -282,7 +354,9 @@ def fit_model(
     balanced : bool
         Balanced GPDM (dynamics weighted by D/d).
     max_iters : int
-        GPDM optimiser budget (objective-and-gradient evaluations).
+        GPDM optimiser budget, in evaluations of the objective and its gradient (not accepted
+        steps: a line search may take several evaluations per step). Whether the fit converged
+        before the budget ran out is recorded (see Returns).
     optimiser : {"lbfgs", "bfgs", "cg", "gd"}
         GPDM optimiser.
     seed : int
@@ -320,6 +394,11 @@ def fit_model(
     Returns
     -------
     Model
+        ``metadata["training"]["stages"]`` records each stage; the GPDM's
+        (``stages["gpdm"]``) holds ``evaluations`` (objective-and-gradient evaluations used),
+        ``evaluation_budget`` (``max_iters``), ``iterations`` (accepted steps) and
+        ``converged``: True when the optimiser's own termination test ended the fit, False
+        when the budget did.
     """
     if len(descriptors) == 0 or len(descriptors) != len(poses):
         raise ValueError(
@@ -352,9 +431,11 @@ def fit_model(
         progress=progress,
     ).fit(V, segments)
     stages["gpdm"] = {
-        "iterations": gpdm.n_iter_,
-        "evaluations": gpdm.n_evals_,
-        "converged": gpdm.converged_,
+        "iterations": gpdm.n_iter_,  # accepted optimiser steps
+        "evaluations": gpdm.n_evals_,  # objective-and-gradient evaluations
+        "evaluation_budget": int(max_iters),
+        # The optimiser's own termination test fired; False: the budget ended the fit.
+        "converged": bool(gpdm.converged_),
         "objective_start": float(gpdm.history_[0]),
         "objective": gpdm.neg_log_posterior_,
         "compile_s": gpdm.compile_s_,

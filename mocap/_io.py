@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
+
+from carve.files import atomic_bytes
 
 from .skeleton import MocapFormatError
 
@@ -16,20 +17,12 @@ def format_error(path: str | os.PathLike, where: str, problem: str, fix: str) ->
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` via a temporary sibling and ``os.replace`` (never partial)."""
+    """Write ``text`` to ``path`` as ASCII with ``\\n`` line ends, atomically
+    (:func:`carve.files.atomic_bytes`); the folder must exist. Returns the path."""
     path = Path(path)
     if not path.parent.is_dir():
         raise FileNotFoundError(f"{path}: folder {path.parent} does not exist; create it first")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="ascii", newline="\n") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_bytes(path, text.encode("ascii"))
 
 
 def read_text(path: str | os.PathLike, what: str) -> str:

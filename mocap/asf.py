@@ -1,6 +1,6 @@
 """Acclaim ASF (skeleton) and AMC (motion) files, as used by the CMU mocap database.
 
-Convention (Acclaim; DESIGN.md section 2): a bone's local rotation is ``C @ M @ C^-1`` with
+Convention (Acclaim): a bone's local rotation is ``C @ M @ C^-1`` with
 ``C`` the rotation of its ``axis`` line (angles applied in the order given, usually XYZ: x
 first) and ``M`` the rotation of its AMC values, composed in ``dof`` order with the first dof
 applied first. Bone vectors are ``direction * length`` in the y-up rest frame. Lengths are in

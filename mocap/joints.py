@@ -1,6 +1,6 @@
 """The evaluated joint set, the pose vector, the root trajectory, and skeleton conversion.
 
-The pose vector (DESIGN.md section 2) is the 40 CMU ASF rotation channels of the 18 evaluated
+The pose vector is the 40 CMU ASF rotation channels of the 18 evaluated
 bones (``POSE_CHANNELS``), in radians: lowerback, upperback, thorax, lowerneck, upperneck,
 head (3 each), l/r humerus (3), l/r radius (rx), l/r wrist (ry), l/r femur (3), l/r tibia (rx),
 l/r foot (rx, rz). Clavicles, hands, fingers, thumbs and toes are left out (not really captured).
@@ -36,7 +36,7 @@ __all__ = [
     "to_skeleton",
 ]
 
-#: Rotation dofs of each evaluated bone (CMU ASF), in DESIGN.md section 2's order.
+#: Rotation dofs of each evaluated bone (CMU ASF), in the pose vector's order (POSE_CHANNELS).
 POSE_DOFS: dict[str, tuple[str, ...]] = {
     "lowerback": ("rx", "ry", "rz"),
     "upperback": ("rx", "ry", "rz"),

@@ -14,7 +14,7 @@ __all__ = ["axis_rotation", "euler_to_matrix", "matrix_to_euler", "Y_UP_TO_Z_UP"
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
 
-#: Maps a y-up mocap vector (x, y, z) to the z-up world (x, -z, y) (DESIGN.md section 2).
+#: Maps a y-up mocap vector (x, y, z) to the z-up world (x, -z, y) (docs/formats.md).
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 Y_UP_TO_Z_UP.flags.writeable = False
 

@@ -2,7 +2,7 @@
 
 Real motion (CMU ASF/AMC or BVH) drives a body of convex solids sized per subject, optionally in
 loose clothing; a roof-mounted ring of 8 cameras renders its silhouettes, with seeded noise; the
-result is a capture folder (DESIGN.md sections 3 and 8).
+result is a capture folder (docs/formats.md, "Capture folder"; :func:`studio.synth.synthesize`).
 
 Examples
 --------

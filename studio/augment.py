@@ -2,10 +2,9 @@
 
 A model learned from one performer sees one body and one costume. The descriptor of a slimmer
 performer, or of the same dance in a kimono instead of a skirt, moves in ways the model never
-saw, and two things break: the front-back decision of the azimuth search (in ``volpose
-demo`` without augmentation the chicken performer in a kimono, trained on a skirt, was tracked
-turned round, heading error 170 degrees; ``volpose bench``'s per-frame methods, which use the
-recorded frames only, still show it: 164 degrees), and the back-mapping to the latent space.
+saw, and two things break: the front-back decision of the azimuth search (a performer in
+other clothes than the training ones can be tracked turned round: docs/results.md, "Measurements
+behind the design choices") and the back-mapping to the latent space.
 
 The training capture comes with its ground-truth motion and its calibration, so the studio can
 render that same motion, frame for frame, on bodies of other proportions and in other clothes,

@@ -1,13 +1,18 @@
-"""A quick look at a frame: every view's silhouette in one PNG (matplotlib, Agg, no display)."""
+"""A quick look at a frame: every view's silhouette in one PNG.
+
+Drawn on its own :class:`matplotlib.figure.Figure` with an Agg canvas (no pyplot, no display,
+no change to matplotlib's backend) and written atomically (:func:`carve.files.atomic_output`).
+"""
 
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
+from carve.files import atomic_output
 
 __all__ = ["write_preview"]
 
@@ -25,7 +30,7 @@ def write_preview(
     Parameters
     ----------
     path : path-like
-        PNG to write (its folder must exist); written under a temporary name, then renamed.
+        PNG to write (its folder must exist).
     silhouettes : (n_views, height, width) bool
     names : sequence of str
         Camera names, one per view (the panel titles).
@@ -67,12 +72,6 @@ def write_preview(
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_output(path) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path

@@ -7,8 +7,8 @@ place projection math lives); then all hulls of a view are scan-converted at onc
 
 Pixel convention: a pixel is foreground when its centre (integer coordinates) lies inside the
 projected solid. ``cv2.fillConvexPoly`` on the hull itself does not keep to it: it rounds
-vertices to rows and adds its outline's pixels, up to a pixel too much around every solid (+3 %
-area for a 30-pixel disc, and not a constant that could be subtracted). So the exact runs of
+vertices to rows and adds its outline's pixels, up to a pixel too much around every solid (not
+a constant that could be subtracted). So the exact runs of
 pixel centres are computed here in one vectorised numpy pass over every edge of every hull, and
 then painted by ``cv2.fillConvexPoly`` as staircase polygons whose integer vertices it fills
 exactly (:func:`_fill_convex`).

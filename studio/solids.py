@@ -11,10 +11,9 @@ camera onto the convex hull of their images). A solid is therefore just a vertex
 
 The sphere template is a trimesh icosphere whose vertices are pushed out so that its surface area
 equals the sphere's: by Cauchy's formula the mean silhouette area over all view directions is then
-exact, where the inscribed polyhedron would be ~2 % small. Over random view directions the
-silhouette area of the 162-vertex template (``subdivisions=2``, single spheres and ellipsoids)
-stays within 0.3 % of the sphere's and the 42-vertex one (``subdivisions=1``, the many-sphere
-limbs, where a hull of few points keeps rendering fast) within 1.2 %.
+exact, where the inscribed polyhedron's would be too small. Single spheres and ellipsoids use the
+162-vertex template (``subdivisions=2``); the many-sphere limbs use the coarser 42-vertex one
+(``subdivisions=1``), where a hull of few points keeps rendering fast.
 
 A :class:`Solids` packs the solids of a body for a batch of frames into one array, so that the
 renderer projects all vertices of all solids through each camera in one vectorised call.

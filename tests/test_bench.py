@@ -155,25 +155,23 @@ def test_heading_search_finds_the_turn_and_the_training_frame(global_random_seed
 
     from benchmarks.methods import _nearest
     from descriptor import DescriptorParams, describe
-    from tracker.tracking import observation_from_descriptor
-    from tracker.volume_model import GPDMVolumeModel
+    from tracker.params import TrackingParams
+    from tracker.volume_model import GPDMVolumeModel, observation_from_descriptor
 
     rng = np.random.default_rng(global_random_seed)
     dp = DescriptorParams()
-    vm = GPDMVolumeModel(nz=dp.nz, na=dp.na, nr=dp.nr, psi_offsets=(0.0,), n_particles=1,
-                         n_search=32)
+    vm = GPDMVolumeModel(dp.bins, TrackingParams(n_particles=1, n_search=32))
     grid = vm.grid(jnp.float32)
     clouds = [_cloud(rng) for _ in range(4)]
     # Training descriptors: each cloud in its own body frame.
-    obs = [observation_from_descriptor(describe(c, dp, voxel=0.02), dp.capacity)[0]
-           for c in clouds]
+    obs = [observation_from_descriptor(describe(c, dp, voxel=0.02), dp.capacity) for c in clouds]
     train_V = jnp.concatenate([vm.rotated(o, grid[:1]) for o in obs]).astype(jnp.float64)
     train_A = jnp.asarray(rng.normal(size=(4, 40)))
     j, k = int(rng.integers(4)), int(rng.integers(1, 32))
     psi = float(grid[k])
     c, s = np.cos(psi), np.sin(psi)
     turned = clouds[j] @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # R_z(psi) p
-    o = observation_from_descriptor(describe(turned, dp, voxel=0.02), dp.capacity)[0]
+    o = observation_from_descriptor(describe(turned, dp, voxel=0.02), dp.capacity)
     angles, heading, _ = _nearest(vm, grid, train_V, train_A, o.keys[None], o.n[None])
     np.testing.assert_allclose(np.asarray(angles[0]), np.asarray(train_A[j]))
     err = np.angle(np.exp(1j * (float(heading[0]) - psi)))

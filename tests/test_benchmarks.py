@@ -1,4 +1,4 @@
-"""The shared benchmark output helper."""
+"""The benchmarks' shared helpers: JSON output, training settings, test-set keys, stage clock."""
 
 from __future__ import annotations
 
@@ -17,3 +17,63 @@ def test_write_json_is_atomic(tmp_path, monkeypatch):
         write_json(tmp_path / "out", "suite.json", {"bad": object()})
     assert json.loads(path.read_text()) == {"fps": 1.5}
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["suite.json"]
+
+
+def test_write_json_creates_the_folder(tmp_path):
+    path = write_json(tmp_path / "a" / "b", "suite.json", {"x": [1, 2]})
+    assert path == tmp_path / "a" / "b" / "suite.json"
+    assert json.loads(path.read_text()) == {"x": [1, 2]}
+
+
+def test_resolve_training_reads_the_settings_defaults():
+    from benchmarks._context import resolve_training
+    from descriptor import DescriptorParams
+    from tracker.params import TrainingParams
+
+    assert resolve_training() == {"bins": DescriptorParams().bins,
+                                  "latent_dim": TrainingParams().latent_dim,
+                                  "augment": TrainingParams().augment}
+    assert resolve_training((10, 8, 2), 3, 0) == {"bins": (10, 8, 2), "latent_dim": 3,
+                                                  "augment": 0}
+    with pytest.raises(ValueError, match="three counts"):
+        resolve_training((5, 16))
+    with pytest.raises(ValueError, match="latent_dim"):
+        resolve_training(latent_dim=0)
+
+
+def test_descriptor_key_is_the_models_descriptor_and_carving(tmp_path):
+    from types import SimpleNamespace
+
+    from benchmarks._context import descriptor_key
+    from carve.hull import CarvingParams
+    from descriptor import DescriptorParams
+    from tracker.settings import ModelSettings
+
+    def model(bins, voxel, latent_dim=6):
+        from tracker.params import TrainingParams
+
+        s = ModelSettings(CarvingParams(voxel=voxel), DescriptorParams(*bins),
+                          TrainingParams(latent_dim=latent_dim))
+        return SimpleNamespace(metadata={"settings": s.to_record()})
+
+    a = descriptor_key(model((5, 16, 2), 0.035))
+    assert a == (DescriptorParams(), CarvingParams(voxel=0.035))
+    # The latent dimension does not change the test set; the bins and the voxel do.
+    assert descriptor_key(model((5, 16, 2), 0.035, latent_dim=3)) == a
+    assert descriptor_key(model((10, 8, 2), 0.035)) != a
+    assert descriptor_key(model((5, 16, 2), 0.02)) != a
+
+
+def test_context_stages_go_through_its_clock(tmp_path):
+    import time
+
+    from benchmarks._context import Context
+
+    lines: list[str] = []
+    ctx = Context(out=tmp_path, log=lines.append)
+    seconds = ctx.clock.record("a stage", time.perf_counter())
+    assert ctx.clock.stages == [("a stage", seconds)]
+    assert lines[-1].startswith("[bench ") and lines[-1].endswith(f"a stage: {seconds:.1f} s")
+    quiet = Context(out=tmp_path, progress=False, log=lines.append)
+    quiet.clock.record("silent", time.perf_counter())
+    assert len(lines) == 1 and quiet.clock.stages[0][0] == "silent"

@@ -16,6 +16,8 @@ def test_readme_has_a_python_example() -> None:
 
 
 @pytest.mark.slow
+# The story's fit is short on purpose (30 evaluations) and says so with this warning.
+@pytest.mark.filterwarnings("ignore::tracker.training.NotConvergedWarning")
 @pytest.mark.parametrize("code", SNIPPETS, ids=[f"snippet{i}" for i in range(len(SNIPPETS))])
 def test_readme_snippet_runs(code: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                              capsys: pytest.CaptureFixture[str]) -> None:

@@ -199,14 +199,11 @@ class MeanGP:
     """What a GP's predictive mean needs, in the tracker's working precision (a pytree).
 
     Learning stays in float64 (:mod:`gpdm_jax`); per frame the tracker only needs means, ``k(x,
-    X) @ alpha + y_mean``, whose float32 error (at most 2e-5 of the largest output on the
-    bench's dynamics and 3e-6 on its pose GP, against float64 predictions) is far below the
-    particle noise, at half the memory traffic of float64. The kernel's constants are folded
-    into the training points once (:func:`mean_gp`), so that a mean is three small matrix
-    products and one exponential per pair, with no ``(m, n)`` distance matrix. The dynamics'
-    mean of 200 particles over 349 training points took 140 against 168 us as one jitted call;
-    with the normal draws below, the seed-shaped step went from 1.32 to 1.20 ms and volpose's
-    default from 1.27 to 1.25 ms (interleaved repetitions at load 1.4)::
+    X) @ alpha + y_mean``, whose float32 error is far below the particle noise, at half the
+    memory traffic of float64. The kernel's constants are folded into the training points once
+    (:func:`mean_gp`), so that a mean is three small matrix products and one exponential per
+    pair, with no ``(m, n)`` distance matrix (docs/results.md, "Measurements behind the design
+    choices")::
 
         s2 exp(-|x - X_j|^2 / (2 ell^2)) = exp(b_j + x.(X_j / ell^2) - |x|^2 / (2 ell^2)),
         b_j = log s2 - |X_j|^2 / (2 ell^2);    linear part: x @ (s2_lin X^T alpha).
@@ -434,11 +431,10 @@ def gp_variance(gp: VarianceGP, Xnew: jax.Array) -> jax.Array:
 def standard_normal(key, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Array:
     """Standard normal draws ``shape`` by the Box-Muller transform of one block of random bits.
 
-    ``jax.random.normal`` maps uniforms through ``erf_inv``; on XLA:CPU that took 66 us for the
-    tracker's 200 x 6 propagation noise against 26 us here (one jitted call each, medians of
-    interleaved repetitions, one XLA thread, a 2-core machine at load 0.9). Uniforms have 24
-    bits: ``u1`` in ``(0, 1]``, so the radius is finite and at most ``sqrt(48 ln 2) = 5.8`` (a
-    tail of probability 1e-7 is cut), ``u2`` in ``[0, 1)``.
+    ``jax.random.normal`` maps uniforms through ``erf_inv``, which is slower on XLA:CPU than
+    a logarithm, a square root and a sine and cosine (docs/results.md). Uniforms have 24 bits:
+    ``u1`` in ``(0, 1]``, so the radius is finite and at most ``sqrt(48 ln 2) = 5.8`` (a tail
+    of probability 1e-7 is cut), ``u2`` in ``[0, 1)``.
     """
     size = math.prod(shape)
     half = (size + 1) // 2

@@ -1,28 +1,72 @@
-"""The ``volpose`` command line (DESIGN.md section 10).
+"""The ``volpose`` command line (README.md, "Command line"; the files it reads and writes are
+described in docs/formats.md).
 
 Each verb is two small functions: ``_add_<verb>(subparsers)`` declares its arguments and
-``_run_<verb>(args)`` does parse -> read -> library call -> write, with heavy imports inside the
-function so that ``volpose --help`` stays instant. No logic lives here: everything a verb does is
-one call into the library, so it is also possible from Python.
+``_run_<verb>(args)`` does parse -> check -> read -> library call -> write, with heavy imports
+inside the function so that ``volpose --help`` stays instant. No logic lives here: everything a
+verb does is one call into the library, so it is also possible from Python.
 
-A user's mistake (bad path, bad file, bad option) raises ``ValueError`` or ``OSError`` in the
-library; :func:`main` turns it into a one-line message on stderr and exit code 2, never a
-traceback.
+Every option is checked before any work starts, and a refused run creates nothing:
+
+- the options become the library's typed settings (:class:`carve.hull.CarvingParams`,
+  :class:`descriptor.DescriptorParams`, :class:`tracker.params.TrainingParams`,
+  :class:`tracker.params.TrackingParams`) right after parsing, and their ``ValueError`` is
+  re-worded for the flag (``--voxel: must be an edge in metres in [0.001, 1], got 0``);
+- inputs must exist and be of the right kind; outputs go through
+  :func:`carve.files.check_output` (suffix, a file or folder in the way, a folder that is not
+  writable). Missing parent folders of an output are created (as ``mkdir -p``), and removed
+  again if the run fails.
+
+A user's mistake raises ``ValueError`` or ``OSError`` (in the library or here); :func:`main`
+turns it into a one-line message on stderr and exit code 2, never a traceback. Usage errors
+are one line too.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse exits with code 2 on bad usage already; keep its one-line message."""
+    """argparse with one-line usage errors (exit code 2): the message and where help is."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
+class _Version(argparse.Action):
+    """``--version``: ``volpose <version>`` from the installed distribution's metadata."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="print the version and exit"):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            number = version("volpose")
+        except PackageNotFoundError:
+            number = "(not installed: running from a source tree)"
+        print(f"volpose {number}")
+        parser.exit(EXIT_OK)
+
+
+class _Unavailable(Exception):
+    """A verb that cannot run in this installation (its message says why and what to do)."""
+
+
+# --- argument types: syntax only; ranges are the settings' checks --------------------------
 
 
 def _frames(text: str) -> tuple[int | None, int | None]:
@@ -31,19 +75,190 @@ def _frames(text: str) -> tuple[int | None, int | None]:
         raise argparse.ArgumentTypeError(f"expected A:B, got {text!r}")
     a, b = text.split(":", 1)
     try:
-        return (int(a) if a else None, int(b) if b else None)
+        first, last = (int(a) if a else None, int(b) if b else None)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected integers in A:B, got {text!r}") from exc
+    if (first is not None and first < 0) or (last is not None and last < 1) or (
+            first is not None and last is not None and first >= last):
+        raise argparse.ArgumentTypeError(
+            f"expected A:B with 0 <= A < B (frames A to B-1), got {text!r}")
+    return first, last
 
 
 def _box(text: str) -> tuple[float, float, float, float, float, float]:
+    import math
+
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected X0,Y0,Z0,X1,Y1,Z1, got {text!r}") from exc
-    if len(values) != 6:
+    if len(values) != 6 or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"expected 6 numbers X0,Y0,Z0,X1,Y1,Z1, got {text!r}")
+    if not all(values[i] < values[i + 3] for i in range(3)):
+        raise argparse.ArgumentTypeError(
+            f"expected X0 < X1, Y0 < Y1 and Z0 < Z1 (metres), got {text!r}")
     return values  # type: ignore[return-value]
+
+
+def _bins(text: str) -> tuple[int, int, int]:
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected three integers NZ,NA,NR, got {text!r}") from exc
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected three integers NZ,NA,NR, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _natural(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return value
+
+
+# --- checks before any work ----------------------------------------------------------------
+
+#: ``<Class>: <field> must ..., got X`` (the settings dataclasses' ValueError).
+_SETTING_ERROR = re.compile(r"^\w+: (\w+) (must .*?)(?:, got .*)?$", re.DOTALL)
+
+
+def _shown(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _settings(cls: type, flags: dict[str, str | tuple[str, str]], **values: Any) -> Any:
+    """``cls(**values)`` (a settings dataclass) from the options the user gave (``None``: not
+    given, the class's default), its ``ValueError`` re-worded for the flag that set the field:
+    ``flags`` maps a field to its flag, or to ``(flag, what)`` for one part of a flag."""
+    given = {k: v for k, v in values.items() if v is not None}
+    try:
+        return cls(**given)
+    except ValueError as exc:
+        match = _SETTING_ERROR.match(str(exc))
+        if match is None or match.group(1) not in flags or match.group(1) not in given:
+            raise
+        field, must = match.group(1), match.group(2)
+        flag, what = (flags[field], "") if isinstance(flags[field], str) else flags[field]
+        raise ValueError(f"{flag}: {what + ' ' if what else ''}{must}, got "
+                         f"{_shown(given[field])}") from None
+
+
+def _option(flag: str, check: Callable[[Any], Any], value: Any) -> Any:
+    """``check(value)``, its ``ValueError`` prefixed with the flag."""
+    try:
+        return check(value)
+    except ValueError as exc:
+        raise ValueError(f"{flag}: {exc}") from None
+
+
+def _output(path: Path | None, what: str, *, suffixes: Iterable[str] | None = None,
+            folder: bool = False) -> Path | None:
+    """:func:`carve.files.check_output` (``None``: the output was not asked for)."""
+    if path is None:
+        return None
+    from carve.files import check_output
+
+    return check_output(path, suffixes=suffixes, what=what, folder=folder)
+
+
+def _input_file(path: Path | None, what: str, *, suffixes: Sequence[str] | None = None,
+                fix: str = "check the path") -> Path | None:
+    """An input file must exist, be a file, and have one of ``suffixes``."""
+    if path is None:
+        return None
+    if not path.exists():
+        raise FileNotFoundError(f"{what} {path}: no such file; {fix}")
+    if path.is_dir():
+        raise IsADirectoryError(f"{what} {path}: is a folder, not a file; {fix}")
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        raise ValueError(f"{what} {path}: expected a {' or '.join(suffixes)} file")
+    return path
+
+
+def _input_folder(path: Path, what: str, fix: str) -> Path:
+    if not path.exists():
+        raise FileNotFoundError(f"{what} {path}: no such folder; {fix}")
+    if not path.is_dir():
+        raise NotADirectoryError(f"{what} {path}: is a file, not a folder; {fix}")
+    return path
+
+
+_CAPTURE_FIX = "give a capture folder (calibration.json and silhouettes/, docs/formats.md)"
+
+
+def _open_capture(path: Path, carving=None):
+    """Open a capture folder (its layout is checked, no image is read), and check
+    ``--max-missing`` against its camera count."""
+    from carve.capture import open_capture
+
+    capture = open_capture(_input_folder(path, "CAPTURE", _CAPTURE_FIX))
+    n = len(capture.cameras)
+    if carving is not None and carving.max_missing >= n:
+        raise ValueError(f"--max-missing: must be at most {n - 1} for the {n} cameras of "
+                         f"{path}, got {carving.max_missing}")
+    return capture
+
+
+def _carving(args) -> Any:
+    from carve.hull import CarvingParams
+
+    return _settings(CarvingParams, {"voxel": "--voxel", "max_missing": "--max-missing"},
+                     voxel=args.voxel, max_missing=args.max_missing)
+
+
+def _descriptor(args) -> Any:
+    from descriptor.cylindrical import DescriptorParams
+
+    nz, na, nr = (None, None, None) if args.bins is None else args.bins
+    return _settings(DescriptorParams, {"nz": ("--bins", "NZ (height bins)"),
+                                        "na": ("--bins", "NA (azimuth bins)"),
+                                        "nr": ("--bins", "NR (radius bins)")},
+                     nz=nz, na=na, nr=nr)
+
+
+@contextmanager
+def _output_folders(*paths: Path | None) -> Iterator[None]:
+    """Create the missing parent folders of the output files ``paths`` (as ``mkdir -p``); if the
+    run fails, remove those this created again (when still empty)."""
+    made: list[Path] = []
+    try:
+        for path in paths:
+            if path is None:
+                continue
+            missing = []
+            folder = path.absolute().parent
+            while not folder.exists():
+                missing.append(folder)
+                folder = folder.parent
+            for folder in reversed(missing):
+                folder.mkdir()
+                made.append(folder)
+        yield
+    except BaseException:
+        for folder in reversed(made):
+            try:
+                folder.rmdir()
+            except OSError:
+                pass
+        raise
+
+
+@contextmanager
+def _one_line_warnings(verb: str) -> Iterator[None]:
+    """Warnings shown while a verb runs are one line on stderr: ``volpose VERB: warning: ...``."""
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = str(message).strip().splitlines()
+        print(f"volpose {verb}: warning: {text[0] if text else category.__name__}",
+              file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        yield
 
 
 # --- synth ---------------------------------------------------------------------------------
@@ -51,7 +266,9 @@ def _box(text: str) -> tuple[float, float, float, float, float, float]:
 
 def _add_synth(sub) -> None:
     p = sub.add_parser("synth", help="simulate a multi-view capture from mocap (AMC or BVH)")
-    p.add_argument("mocap", type=Path, help="motion file, .amc (needs its .asf) or .bvh")
+    p.add_argument("mocap", type=Path,
+                   help="motion file, .amc (needs its .asf) or .bvh; or the name of a take "
+                        "shipped with volpose (mocap.SHIPPED_TAKES, e.g. 18_15.amc)")
     p.add_argument("--out", type=Path, required=True, help="capture folder to write")
     p.add_argument("--skeleton", type=Path, default=None,
                    help="ASF skeleton of an AMC (default: the CMU-named file beside it)")
@@ -60,7 +277,7 @@ def _add_synth(sub) -> None:
     p.add_argument("--clothing", default="tight", help="tight, skirt or kimono")
     p.add_argument("--frames", type=_frames, default=(None, None),
                    help="capture frames A:B at the capture rate (30 fps)")
-    p.add_argument("--seed", type=int, default=0, help="seed of all noise")
+    p.add_argument("--seed", type=_natural, default=0, help="seed of all noise")
     p.add_argument("--noise", default="none",
                    help="none, low, medium or high: mask erosion/dilation, blobs, holes and "
                         "jitter of the published calibration")
@@ -69,21 +286,42 @@ def _add_synth(sub) -> None:
     p.set_defaults(run=_run_synth)
 
 
+def _motion_file(path: Path) -> tuple[Path, str | None]:
+    """The motion file to read, and a note when it is the shipped take ``path`` names."""
+    import mocap
+
+    if path.exists():
+        return _input_file(path, "MOCAP", suffixes=(".amc", ".bvh")), None
+    if str(path) == path.name and path.name in mocap.SHIPPED_TAKES:
+        shipped = mocap.shipped(path.name)
+        return shipped, (f"volpose synth: {path} is not a file here; using the take shipped "
+                         f"with volpose ({shipped})")
+    raise FileNotFoundError(f"{path}: no such motion file; give the path of a .amc or .bvh "
+                            f"file, or a take shipped with volpose: "
+                            f"{', '.join(mocap.SHIPPED_TAKES)}")
+
+
 def _run_synth(args) -> int:
+    from studio.body import get_subject
+    from studio.clothing import CLOTHING
+    from studio.noise import get_noise
     from studio.synth import synthesize
 
-    summary = synthesize(
-        args.mocap,
-        args.out,
-        skeleton=args.skeleton,
-        subject=args.subject,
-        clothing=args.clothing,
-        frames=args.frames,
-        seed=args.seed,
-        noise=args.noise,
-        preview=args.preview,
-        progress=True,
-    )
+    _option("--subject", get_subject, args.subject)
+    if args.clothing not in CLOTHING:
+        raise ValueError(f"--clothing: unknown clothing {args.clothing!r}; choose one of "
+                         f"{', '.join(CLOTHING)}")
+    _option("--noise", get_noise, args.noise)
+    _output(args.out, "--out", folder=True)
+    _output(args.preview, "--preview", suffixes=(".png",))
+    skeleton = _input_file(args.skeleton, "--skeleton", suffixes=(".asf",))
+    source, note = _motion_file(args.mocap)
+    if note:
+        print(note, file=sys.stderr)
+    with _output_folders(args.preview):
+        summary = synthesize(source, args.out, skeleton=skeleton, subject=args.subject,
+                             clothing=args.clothing, frames=args.frames, seed=args.seed,
+                             noise=args.noise, preview=args.preview, progress=True)
     print(summary)
     return EXIT_OK
 
@@ -108,43 +346,47 @@ def _add_eval(sub) -> None:
 def _run_eval(args) -> int:
     from tracker.evaluation import evaluate_files, write_metrics_json
 
+    _output(args.json, "--json", suffixes=(".json",))
+    _output(args.plot, "--plot", folder=True)
+    _input_file(args.estimate, "ESTIMATE", suffixes=(".bvh", ".amc"),
+                fix="give the estimate `volpose track` wrote")
+    _input_folder(args.capture, "CAPTURE", _CAPTURE_FIX)
+    _input_file(args.skeleton, "--skeleton", suffixes=(".asf",))
     evaluation = evaluate_files(args.estimate, args.capture, skeleton=args.skeleton)
     print(evaluation.summary())
     print()
     print(evaluation.table())
-    if args.json is not None:
-        print(f"metrics: {write_metrics_json(evaluation, args.json)}")
-    if args.plot is not None:
-        from tracker.plots import write_plots
+    with _output_folders(args.json):
+        if args.json is not None:
+            print(f"metrics: {write_metrics_json(evaluation, args.json)}")
+        if args.plot is not None:
+            from tracker.figures import write_plots
 
-        for path in write_plots(evaluation, args.plot):
-            print(f"figure: {path}")
+            for path in write_plots(evaluation, args.plot):
+                print(f"figure: {path}")
     return EXIT_OK
 
 
 # --- carve ---------------------------------------------------------------------------------
 
 
-def _bins(text: str) -> tuple[int, int, int]:
-    try:
-        values = tuple(int(v) for v in text.split(","))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected NZ,NA,NR integers, got {text!r}") from exc
-    if len(values) != 3 or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"expected 3 positive integers NZ,NA,NR, got {text!r}")
-    return values  # type: ignore[return-value]
+def _add_carving_options(p, *, box: bool = True) -> None:
+    p.add_argument("--voxel", type=float, default=None,
+                   help="voxel edge in metres, 0.001 to 1 (default 0.02)")
+    if box:
+        p.add_argument("--box", type=_box, default=None,
+                       help="capture box X0,Y0,Z0,X1,Y1,Z1 in metres (default: from the "
+                            "cameras); write --box=-1,... when X0 is negative")
+    p.add_argument("--max-missing", type=int, default=None,
+                   help="cameras a voxel may be outside the silhouette of, 0 to cameras - 1 "
+                        "(default 0; more for noisy masks)")
 
 
 def _add_carve(sub) -> None:
     p = sub.add_parser("carve", help="carve every frame's visual hull into VOLUMES/<frame>.npz")
     p.add_argument("capture", type=Path, help="capture folder")
     p.add_argument("--out", type=Path, required=True, help="volumes folder to write")
-    p.add_argument("--voxel", type=float, default=0.02, help="voxel edge in metres")
-    p.add_argument("--box", type=_box, default=None,
-                   help="capture box X0,Y0,Z0,X1,Y1,Z1 in metres (default: from the cameras); "
-                        "write --box=-1,... when X0 is negative")
-    p.add_argument("--max-missing", type=int, default=0,
-                   help="cameras a voxel may be outside the silhouette of (noisy masks)")
+    _add_carving_options(p)
     p.add_argument("--preview", type=Path, default=None,
                    help="also draw the first non-empty hull into this PNG")
     p.set_defaults(run=_run_carve)
@@ -152,9 +394,16 @@ def _add_carve(sub) -> None:
 
 def _run_carve(args) -> int:
     from carve.volumes import carve_capture
+    from descriptor.cylindrical import bin_colours
 
-    summary = carve_capture(args.capture, args.out, voxel=args.voxel, box=args.box,
-                            max_missing=args.max_missing, preview=args.preview, progress=True)
+    carving = _carving(args)
+    _output(args.out, "--out", folder=True)
+    _output(args.preview, "--preview", suffixes=(".png",))
+    capture = _open_capture(args.capture, carving)
+    with _output_folders(args.preview):
+        summary = carve_capture(capture, args.out, voxel=carving.voxel, box=args.box,
+                                max_missing=carving.max_missing, preview=args.preview,
+                                preview_colours=bin_colours, progress=True)
     occ = summary["occupied"]
     print(f"carved {summary['n_frames']} frames into {args.out} "
           f"({summary['shape'][0]}x{summary['shape'][1]}x{summary['shape'][2]} voxels, box "
@@ -171,89 +420,93 @@ def _add_describe(sub) -> None:
     p = sub.add_parser("describe", help="carve and describe every frame into one .npz")
     p.add_argument("capture", type=Path, help="capture folder")
     p.add_argument("--out", type=Path, required=True, help="descriptor file (.npz) to write")
-    p.add_argument("--bins", type=_bins, default=(5, 16, 2),
-                   help="height, azimuth and radius bins NZ,NA,NR (default 5,16,2)")
-    p.add_argument("--voxel", type=float, default=0.02, help="voxel edge in metres")
-    p.add_argument("--box", type=_box, default=None,
-                   help="capture box X0,Y0,Z0,X1,Y1,Z1 in metres (default: from the cameras)")
-    p.add_argument("--max-missing", type=int, default=0,
-                   help="cameras a voxel may be outside the silhouette of (noisy masks)")
+    p.add_argument("--bins", type=_bins, default=None,
+                   help="height, azimuth and radius bins NZ,NA,NR, each >= 1 (default 5,16,2)")
+    _add_carving_options(p)
     p.set_defaults(run=_run_describe)
 
 
 def _run_describe(args) -> int:
-    from descriptor import DescriptorParams
     from descriptor.sequence import describe_capture, write_descriptors
 
-    if args.out.suffix.lower() != ".npz":
-        raise ValueError(f"{args.out}: the descriptor file must end in .npz")
-    nz, na, nr = args.bins
-    arrays = describe_capture(args.capture, params=DescriptorParams(nz=nz, na=na, nr=nr),
-                              voxel=args.voxel, box=args.box, max_missing=args.max_missing,
-                              progress=True)
-    write_descriptors(args.out, arrays)
+    carving, descriptor = _carving(args), _descriptor(args)
+    _output(args.out, "--out", suffixes=(".npz",))
+    capture = _open_capture(args.capture, carving)
+    with _output_folders(args.out):
+        arrays = describe_capture(capture, carving=carving, descriptor=descriptor, box=args.box,
+                                  progress=True)
+        write_descriptors(args.out, arrays)
     n = len(arrays["empty"])
     print(f"described {n} frames ({arrays['descriptors'].shape[1]} features) into {args.out}; "
           f"{int(arrays['empty'].sum())} empty frame(s)")
     return EXIT_OK
 
 
-# --- registry ------------------------------------------------------------------------------
-
-# --- train / track ---------------------------------------------------------------------------
-
-
-def _bins(text: str) -> tuple[int, int, int]:
-    try:
-        values = tuple(int(v) for v in text.split(","))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected NZ,NA,NR, got {text!r}") from exc
-    if len(values) != 3 or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"expected three positive integers NZ,NA,NR, "
-                                         f"got {text!r}")
-    return values  # type: ignore[return-value]
+# --- train ---------------------------------------------------------------------------------
 
 
 def _add_train(sub) -> None:
     p = sub.add_parser("train", help="learn a model from captures with ground truth")
-    p.add_argument("captures", type=Path, nargs="+", help="capture folders with ground truth")
+    p.add_argument("captures", type=Path, nargs="+", metavar="CAPTURE",
+                   help="capture folders with ground truth")
     p.add_argument("--out", type=Path, required=True, help="model file to write (.npz)")
-    p.add_argument("--latent-dim", type=int, default=6, help="GPDM latent dimension (6)")
+    p.add_argument("--latent-dim", type=int, default=None, help="GPDM latent dimension (6)")
     p.add_argument("--unbalanced", action="store_true", help="plain (not balanced) GPDM")
-    p.add_argument("--iterations", type=int, default=300, help="GPDM optimiser budget (300)")
-    p.add_argument("--optimiser", default="lbfgs", help="lbfgs, bfgs, cg or gd")
-    p.add_argument("--voxel", type=float, default=0.02, help="voxel edge in metres (0.02)")
-    p.add_argument("--bins", type=_bins, default=(5, 16, 2), help="descriptor bins NZ,NA,NR")
-    p.add_argument("--max-missing", type=int, default=0,
-                   help="a voxel may fall outside this many silhouettes (noisy masks)")
+    p.add_argument("--evaluations", type=int, default=None, metavar="N",
+                   help="budget of the GPDM fit, in evaluations of its objective and gradient "
+                        "(300); a warning says when it ends the fit before it converges")
+    p.add_argument("--iterations", type=int, default=None, dest="iterations", metavar="N",
+                   help=argparse.SUPPRESS)  # deprecated alias of --evaluations
+    p.add_argument("--optimiser", default=None, help="lbfgs (default), bfgs, cg or gd")
+    p.add_argument("--bins", type=_bins, default=None,
+                   help="descriptor bins NZ,NA,NR, each >= 1 (default 5,16,2)")
+    _add_carving_options(p, box=False)
     p.add_argument("--augment", type=int, default=None, metavar="K",
                    help="render each capture's ground truth on K random bodies in other clothes "
                         "too, for the back-mapping (default 4; 0: off)")
     p.add_argument("--augment-stride", type=int, default=None, metavar="N",
                    help="the augmentation bodies dance every N-th frame (default 2)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=None, help="seed of the fit (default 0)")
     p.set_defaults(run=_run_train)
 
 
 def _run_train(args) -> int:
-    if args.out.suffix.lower() != ".npz":
-        raise ValueError(f"{args.out}: the model file must end in .npz")
-    from tracker.training import DEFAULT_AUGMENT, DEFAULT_AUGMENT_STRIDE, train
+    from tracker.params import TrainingParams
+    from tracker.training import NotConvergedWarning, train
 
-    augment = DEFAULT_AUGMENT if args.augment is None else args.augment
-    stride = DEFAULT_AUGMENT_STRIDE if args.augment_stride is None else args.augment_stride
-    if augment < 0:
-        raise ValueError(f"--augment must be >= 0, got {augment}")
-    if stride < 1:
-        raise ValueError(f"--augment-stride must be >= 1, got {stride}")
-    model = train(args.captures, latent_dim=args.latent_dim, balanced=not args.unbalanced,
-                  max_iters=args.iterations, optimiser=args.optimiser, seed=args.seed,
-                  voxel=args.voxel, bins=args.bins, max_missing=args.max_missing,
-                  augment=augment, augment_stride=stride, progress=True)
-    model.save(args.out)
+    budget_flag = "--evaluations"
+    if args.iterations is not None:
+        if args.evaluations is not None:
+            raise ValueError("--iterations: a deprecated name of --evaluations; give "
+                             "--evaluations only")
+        budget_flag, args.evaluations = "--iterations", args.iterations
+    params = _settings(
+        TrainingParams,
+        {"latent_dim": "--latent-dim", "evaluations": budget_flag, "optimiser": "--optimiser",
+         "seed": "--seed", "augment": "--augment", "augment_stride": "--augment-stride"},
+        latent_dim=args.latent_dim, balanced=not args.unbalanced, evaluations=args.evaluations,
+        optimiser=args.optimiser, seed=args.seed, augment=args.augment,
+        augment_stride=args.augment_stride)
+    carving, descriptor = _carving(args), _descriptor(args)
+    _output(args.out, "--out", suffixes=(".npz",))
+    for capture in args.captures:
+        _open_capture(capture, carving)
+    if budget_flag == "--iterations":
+        print("volpose train: warning: --iterations is deprecated (it counts evaluations of the "
+              "GPDM objective and gradient, not steps); use --evaluations N", file=sys.stderr)
+    with _output_folders(args.out):
+        with warnings.catch_warnings():
+            # Shown as one line (_one_line_warnings), never raised, whatever the filters.
+            warnings.simplefilter("always", NotConvergedWarning)
+            model = train(args.captures, params, carving=carving, descriptor=descriptor,
+                          progress=True)
+        model.save(args.out)
     print(model.summary())
     print(f"wrote {args.out}")
     return EXIT_OK
+
+
+# --- track ---------------------------------------------------------------------------------
 
 
 def _add_track(sub) -> None:
@@ -265,37 +518,37 @@ def _add_track(sub) -> None:
                    help="apply the angles to this ASF skeleton (default: the training subject's)")
     p.add_argument("--json", type=Path, default=None, help="per-frame details (JSON)")
     p.add_argument("--particles", type=int, default=None,
-                   help="particles of the tracker (default: TrackingParams' default, 120)")
-    p.add_argument("--seed", type=int, default=0)
+                   help="particles of the tracker, >= 1 (default: TrackingParams' default, 120)")
+    p.add_argument("--seed", type=_natural, default=0, help="seed of the particle filter")
     p.set_defaults(run=_run_track)
 
 
 def _run_track(args) -> int:
+    import mocap
     from gpdm_jax.model import Model
+    from tracker.live import track_capture
     from tracker.output import MOTION_SUFFIXES, write_estimate, write_frames_json
-    from tracker.tracking import TrackingParams, VolumeTracker, track_capture
+    from tracker.params import TrackingParams
+    from tracker.tracking import VolumeTracker
     from tracker.training import skeleton_of
 
-    if args.out.suffix.lower() not in MOTION_SUFFIXES:
-        raise ValueError(f"{args.out}: the estimate must end in {', '.join(MOTION_SUFFIXES)}")
+    params = _settings(TrackingParams, {"n_particles": "--particles"},
+                       n_particles=args.particles)
+    _output(args.out, "--out", suffixes=MOTION_SUFFIXES)
+    _output(args.json, "--json", suffixes=(".json",))
+    _input_file(args.model, "MODEL", fix="train one with `volpose train`")
+    _input_file(args.skeleton, "--skeleton", suffixes=(".asf",),
+                fix="give an ASF file (the estimate's channels are the ASF joint angles)")
+    capture = _open_capture(args.capture)
     model = Model.load(args.model)
-    if args.skeleton is not None:
-        import mocap
-
-        if args.skeleton.suffix.lower() != ".asf":
-            raise ValueError(f"{args.skeleton}: --skeleton must be an ASF file (the estimate's "
-                             "channels are the ASF joint angles)")
-        skeleton = mocap.read_asf(args.skeleton)
-    else:
-        skeleton = skeleton_of(model)
-    params = TrackingParams() if args.particles is None else TrackingParams(
-        n_particles=args.particles)
-    tracker = VolumeTracker(model, params)
-    result = track_capture(tracker, args.capture, seed=args.seed, progress=True)
-    fps = float(model.metadata.get("fps", 30.0))
-    write_estimate(result.estimates, args.out, skeleton, fps=fps)
-    if args.json is not None:
-        write_frames_json(result.estimates, args.json, extra={"timings": result.timings})
+    skeleton = mocap.read_asf(args.skeleton) if args.skeleton is not None else skeleton_of(model)
+    with _output_folders(args.out, args.json):
+        result = track_capture(VolumeTracker(model, params), capture, seed=args.seed,
+                               progress=True)
+        write_estimate(result.estimates, args.out, skeleton,
+                       fps=float(model.metadata.get("fps", 30.0)))
+        if args.json is not None:
+            write_frames_json(result.estimates, args.json, extra={"timings": result.timings})
     t = result.timings
     print(f"wrote {args.out}: {result.estimates.n_frames} frames, "
           f"{result.estimates.n_estimated} with an estimate")
@@ -316,13 +569,14 @@ def _add_demo(sub) -> None:
                    help="output folder (default volpose-demo)")
     p.add_argument("--quick", action="store_true",
                    help="a small run: one dance, 60 training frames, one 40-frame test subject")
-    p.add_argument("--seed", type=int, default=0, help="seed of the fit and the tracker")
+    p.add_argument("--seed", type=_natural, default=0, help="seed of the fit and the tracker")
     p.set_defaults(run=_run_demo)
 
 
 def _run_demo(args) -> int:
     from tracker.demo import run_demo
 
+    _output(args.out, "--out", folder=True)
     result = run_demo(args.out, quick=args.quick, seed=args.seed, progress=True)
     print()
     print(result.table())
@@ -335,29 +589,66 @@ def _run_demo(args) -> int:
 
 # --- bench ---------------------------------------------------------------------------------
 
+NO_BENCH = ("volpose bench runs from a source checkout of volpose (the benchmarks/ folder is "
+            "not installed): clone the repository and run `volpose bench` (or `python -m "
+            "benchmarks.bench`) there")
+
 
 def _add_bench(sub) -> None:
-    p = sub.add_parser("bench", help="benchmark volpose against the seed method and baselines "
-                                     "(accuracy, ablations)")
-    p.add_argument("suites", nargs="*", metavar="SUITE",
-                   help="suites to run (benchmarks.bench.SUITES): accuracy (every method on "
-                        "the train/test protocol), ablations (particles, descriptor "
-                        "resolution, latent dimension); default all")
-    p.add_argument("--quick", action="store_true",
-                   help="a small run: one dance, one test subject, tiny ablations")
-    p.add_argument("--out", type=Path, default=Path("volpose-bench"),
-                   help="output folder (default volpose-bench); complete captures already in "
-                        "it are reused")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulator, fits, trackers")
-    p.set_defaults(run=_run_bench)
+    # A thin entry: the options are benchmarks.bench.add_arguments', loaded only when the verb
+    # is chosen (see _parse), so that the library never imports benchmarks/ and `volpose
+    # --help` stays instant.
+    sub.add_parser("bench", add_help=False,
+                   help="benchmark volpose against the seed method and baselines (accuracy, "
+                        "ablations; a source checkout only)",
+                   description="Benchmarks (benchmarks/ of a source checkout); `volpose bench "
+                               "--help` lists the suites and options.")
+
+
+def _bench_module():
+    """``benchmarks.bench``: importable, or from the source checkout this ``tracker`` lives in.
+
+    Raises
+    ------
+    _Unavailable
+        Neither: an installed volpose has no benchmarks/ (:data:`NO_BENCH`).
+    """
+    import importlib
+
+    try:
+        return importlib.import_module("benchmarks.bench")
+    except ModuleNotFoundError as exc:
+        if exc.name not in ("benchmarks", "benchmarks.bench"):
+            raise
+    import tracker
+
+    root = Path(tracker.__file__).resolve().parents[1]
+    if not (root / "benchmarks" / "bench.py").is_file():
+        raise _Unavailable(NO_BENCH)
+    for name in [n for n in sys.modules if n == "benchmarks" or n.startswith("benchmarks.")]:
+        del sys.modules[name]  # another distribution's ``benchmarks`` is not ours
+    sys.path.insert(0, str(root))
+    importlib.invalidate_caches()
+    return importlib.import_module("benchmarks.bench")
+
+
+def _bench_args(argv: list[str]) -> argparse.Namespace:
+    bench = _bench_module()
+    p = _Parser(prog="volpose bench", description="Benchmark volpose against the seed method "
+                "and baselines (benchmarks/ of a source checkout).")
+    bench.add_arguments(p)
+    args = p.parse_args(argv)
+    args.verb, args.run, args.bench = "bench", _run_bench, bench
+    return args
 
 
 def _run_bench(args) -> int:
-    from benchmarks.bench import run_from_args
-
-    run_from_args(args)
+    _output(args.out, "--out", folder=True)
+    args.bench.run_from_args(args)
     return EXIT_OK
 
+
+# --- the command ---------------------------------------------------------------------------
 
 _VERBS: tuple[Callable, ...] = (_add_synth, _add_eval, _add_carve, _add_describe, _add_train,
                                 _add_track, _add_demo, _add_bench)
@@ -368,10 +659,24 @@ def build_parser() -> argparse.ArgumentParser:
         prog="volpose",
         description="Markerless pose estimation from multi-view 3D volumes.",
     )
+    parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
     for add in _VERBS:
         add(sub)
     return parser
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    """Parse the command line (``--help``, ``--version`` and usage errors exit here). The
+    ``bench`` verb's options are parsed by :mod:`benchmarks.bench`'s own declarations."""
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    if args.verb == "bench":
+        return _bench_args(rest)
+    if rest:
+        verbs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        verbs.choices[args.verb].error(f"unrecognized arguments: {' '.join(rest)}")
+    return args
 
 
 def _single_threaded_kernels() -> None:
@@ -386,13 +691,17 @@ def _single_threaded_kernels() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``volpose`` command; returns the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)  # --help exits here, before JAX is imported
+    try:
+        args = _parse(argv)  # --help exits here, before JAX is imported
+    except _Unavailable as exc:
+        print(f"volpose bench: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         _single_threaded_kernels()
-        return int(args.run(args) or EXIT_OK)
+        with _one_line_warnings(args.verb):
+            return int(args.run(args) or EXIT_OK)
     except (ValueError, OSError) as exc:
-        # A user's mistake: one line naming the file and the fix, no traceback.
+        # A user's mistake: one line naming the file or option and the fix, no traceback.
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"volpose {args.verb}: error: {message}", file=sys.stderr)
         return EXIT_BAD_INPUT

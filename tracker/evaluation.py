@@ -1,4 +1,4 @@
-"""Score an estimated motion against the ground truth (DESIGN.md section 9).
+"""Score an estimated motion against the ground truth (docs/formats.md, "Metrics").
 
 :func:`evaluate` compares two :class:`mocap.Motion` frame by frame (frame ``i`` with frame
 ``i``) and reports, through the array-level metrics of :mod:`tracker.metrics`:
@@ -153,7 +153,7 @@ class Evaluation:
         return POSE_CHANNELS
 
     def summary(self) -> str:
-        """A few lines: the four metrics of DESIGN.md section 9 and what was compared."""
+        """A few lines: the four metrics (module docstring) and what was compared."""
         lines = [
             f"estimate: {self.estimate_source or '(in memory)'}",
             f"truth:    {self.truth_source or '(in memory)'} ({self.n_frames} frames at "
@@ -454,9 +454,6 @@ def write_metrics_json(evaluation: Evaluation, path: str | os.PathLike) -> Path:
     -------
     Path
     """
-    from tracker.output import atomic_output
+    from carve.files import atomic_text
 
-    text = json.dumps(evaluation.to_dict(), indent=1, allow_nan=False)
-    with atomic_output(path) as tmp:
-        tmp.write_text(text + "\n", encoding="utf-8")
-    return Path(path)
+    return atomic_text(path, json.dumps(evaluation.to_dict(), indent=1, allow_nan=False) + "\n")

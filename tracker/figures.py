@@ -1,17 +1,24 @@
-"""The demo's figures (the seed's Figures 3 and 4), built with matplotlib's Agg canvas.
+"""Every figure of volpose, as :class:`matplotlib.figure.Figure` objects on an Agg canvas.
 
-- :func:`latent_figure`: the learned training trajectory in the latent space (first three
-  dimensions), the raw back-mapped inputs of a test sequence (each frame's descriptor, turned
-  into the body frame and mapped to the latent space by the back-mapping GP alone, no dynamics)
-  and the tracked estimates (the particle filter's weighted means): the seed's Figure 4;
-- :func:`skeleton_strip_figure`: a strip of frames of one camera's silhouettes with the estimated
-  skeleton (red) and the ground truth (green) projected into them: the seed's Figure 3;
-- :func:`save_figure`: write any of them atomically (PNG, PDF or SVG by the suffix).
+Scores of one estimate (:class:`tracker.evaluation.Evaluation`, ``volpose eval --plot``):
 
-The per-joint error bars are :func:`tracker.plots.plot_per_joint`.
+- :func:`plot_error_over_time`: RMS joint-angle error (degrees) and MPJPE (mm) per frame;
+- :func:`plot_per_joint`: per-joint bars of the RMS joint-angle and geodesic errors;
+- :func:`plot_heading`: estimated and true heading over time, and their difference;
+- :func:`write_plots`: all three into a folder.
 
-Figures are :class:`matplotlib.figure.Figure` objects on an Agg canvas, never ``pyplot``: no
-global figure state, safe in tests and threads; a notebook shows them with ``display(fig)``.
+Tracking a capture (the seed's Figures 3 and 4, ``volpose demo``):
+
+- :func:`latent_figure`: the learned training trajectory in the latent space, the raw
+  back-mapped inputs of a test sequence (:func:`backmapped_latent`) and the tracked estimates;
+  :func:`latent_tracking_figure` builds it from a model, a track and the ground truth;
+- :func:`skeleton_strip_figure`: frames of one camera's silhouettes with the estimated skeleton
+  (red) and the ground truth (green) projected into them; :func:`skeleton_strip` draws it for a
+  tracked capture.
+
+:func:`save_figure` writes any of them atomically (PNG, PDF or SVG by the suffix). Figures are
+never made through ``pyplot``: no global figure state, no interactive backend, safe in tests and
+threads; a notebook shows them with ``display(fig)``.
 """
 
 from __future__ import annotations
@@ -25,9 +32,16 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from carve.cameras import Camera, project
-from tracker.output import atomic_output
+from carve.files import atomic_output
+from tracker.evaluation import Evaluation
+from tracker.metrics import wrap_degrees
 
-__all__ = ["latent_figure", "skeleton_strip_figure", "save_figure", "strip_frames"]
+__all__ = ["plot_error_over_time", "plot_per_joint", "plot_heading", "write_plots", "PLOT_NAMES",
+           "latent_figure", "backmapped_latent", "latent_tracking_figure",
+           "skeleton_strip_figure", "skeleton_strip", "strip_frames", "save_figure"]
+
+#: File names :func:`write_plots` uses.
+PLOT_NAMES: tuple[str, ...] = ("error_over_time.png", "per_joint.png", "heading.png")
 
 _DPI = 110
 _ESTIMATE_COLOUR = "tab:red"
@@ -38,6 +52,11 @@ def _figure(width: float, height: float) -> Figure:
     fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)
     return fig
+
+
+def _axes(width: float, height: float, rows: int = 1) -> tuple[Figure, list]:
+    fig = _figure(width, height)
+    return fig, [fig.add_subplot(rows, 1, r + 1) for r in range(rows)]
 
 
 def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
@@ -57,6 +76,122 @@ def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
     with atomic_output(path) as tmp:
         fig.savefig(tmp, dpi=_DPI, format=path.suffix.lstrip(".").lower() or "png")
     return path
+
+
+def _seconds(evaluation: Evaluation) -> np.ndarray:
+    return np.arange(evaluation.n_frames) / evaluation.fps
+
+
+def plot_error_over_time(evaluation: Evaluation, path: str | os.PathLike) -> Path:
+    """RMS joint-angle error and root-aligned MPJPE of every frame.
+
+    Parameters
+    ----------
+    evaluation : Evaluation
+    path : path-like
+        Image file (``.png``, ``.pdf`` or ``.svg``).
+
+    Returns
+    -------
+    Path
+    """
+    fig, (top, bottom) = _axes(8.0, 5.0, rows=2)
+    t = _seconds(evaluation)
+    top.plot(t, evaluation.rms_per_frame, color="C0", lw=1.2)
+    top.axhline(evaluation.rms_deg, color="C0", ls="--", lw=0.8,
+                label=f"mean {evaluation.rms_deg:.2f} deg")
+    top.set_ylabel("RMS joint angle (deg)")
+    top.legend(loc="upper right")
+    bottom.plot(t, evaluation.mpjpe_per_frame, color="C1", lw=1.2)
+    bottom.axhline(evaluation.mpjpe_mm, color="C1", ls="--", lw=0.8,
+                   label=f"mean {evaluation.mpjpe_mm:.1f} mm")
+    bottom.set_ylabel("MPJPE, root aligned (mm)")
+    bottom.set_xlabel("time (s)")
+    bottom.legend(loc="upper right")
+    for ax in (top, bottom):
+        ax.set_ylim(bottom=0.0)
+        ax.grid(alpha=0.3)
+    top.set_title("Error over time")
+    return save_figure(fig, path)
+
+
+def plot_per_joint(evaluation: Evaluation, path: str | os.PathLike) -> Path:
+    """Per-joint bars: RMS joint-angle error and geodesic error, in degrees.
+
+    Parameters
+    ----------
+    evaluation : Evaluation
+    path : path-like
+
+    Returns
+    -------
+    Path
+    """
+    fig, (ax,) = _axes(9.0, 4.0)
+    x = np.arange(len(evaluation.joints))
+    width = 0.4
+    ax.bar(x - width / 2, evaluation.rms_per_joint, width, label="RMS joint angle")
+    ax.bar(x + width / 2, evaluation.geodesic_per_joint, width, label="geodesic (local)")
+    ax.set_xticks(x, evaluation.joints, rotation=60, ha="right")
+    ax.set_ylabel("error (deg)")
+    ax.set_title("Error per joint")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend()
+    return save_figure(fig, path)
+
+
+def plot_heading(evaluation: Evaluation, path: str | os.PathLike) -> Path:
+    """Estimated and true root heading over time (degrees) and the heading error.
+
+    The true heading is unwrapped so a turning subject draws a continuous line; the estimate is
+    drawn as truth plus the wrapped difference, i.e. the error the metric scores.
+
+    Parameters
+    ----------
+    evaluation : Evaluation
+    path : path-like
+
+    Returns
+    -------
+    Path
+    """
+    fig, (top, bottom) = _axes(8.0, 5.0, rows=2)
+    t = _seconds(evaluation)
+    truth = np.rad2deg(np.unwrap(np.deg2rad(evaluation.heading_truth_deg)))
+    diff = wrap_degrees(evaluation.heading_estimate_deg - evaluation.heading_truth_deg)
+    top.plot(t, truth, color="k", lw=1.5, label="truth")
+    top.plot(t, truth + diff, color="C2", lw=1.0, label="estimate")
+    top.set_ylabel("heading (deg)")
+    top.legend(loc="best")
+    top.set_title("Root heading")
+    bottom.plot(t, evaluation.heading_per_frame, color="C3", lw=1.0)
+    bottom.set_ylabel("heading error (deg)")
+    bottom.set_xlabel("time (s)")
+    bottom.set_ylim(bottom=0.0)
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def write_plots(evaluation: Evaluation, directory: str | os.PathLike) -> list[Path]:
+    """Write the three figures (:data:`PLOT_NAMES`) into ``directory`` (created if needed).
+
+    Parameters
+    ----------
+    evaluation : Evaluation
+    directory : path-like
+
+    Returns
+    -------
+    list of Path
+    """
+    directory = Path(directory)
+    if directory.exists() and not directory.is_dir():
+        raise NotADirectoryError(f"{directory}: exists and is not a folder; pick another --plot")
+    directory.mkdir(parents=True, exist_ok=True)
+    makers = (plot_error_over_time, plot_per_joint, plot_heading)
+    return [make(evaluation, directory / name)
+            for make, name in zip(makers, PLOT_NAMES, strict=True)]
 
 
 def _segments(lengths: Sequence[int], n: int) -> list[tuple[int, int]]:
@@ -136,6 +271,73 @@ def latent_figure(training: np.ndarray, backmapped: np.ndarray, tracked: np.ndar
     if title:
         fig.suptitle(title)
     return fig
+
+
+def backmapped_latent(model, descriptors: Sequence, truth) -> tuple[np.ndarray, np.ndarray]:
+    """The raw inputs of the seed's Figure 4: each frame's descriptor turned into the body
+    frame by minus the *true* heading and mapped to the latent space by the back-mapping GP
+    alone (no dynamics, no heading search).
+
+    Parameters
+    ----------
+    model : gpdm_jax.model.Model
+    descriptors : sequence of descriptor.Descriptor
+        One per frame, as tracking computed them
+        (:func:`tracker.live.track_capture` with ``keep_descriptors=True``).
+    truth : mocap.Motion
+        The capture's ground truth (its root heading), one frame per descriptor.
+
+    Returns
+    -------
+    latent : (n_frames, q) float64
+        NaN for frames without a usable hull.
+    valid : (n_frames,) bool
+        Frames with a usable hull (:func:`descriptor.sequence.usable`).
+    """
+    import mocap
+    from descriptor.cylindrical import rotate
+    from descriptor.sequence import usable
+
+    descriptors = list(descriptors)
+    if len(descriptors) != truth.n_frames:
+        raise ValueError(f"backmapped_latent: {len(descriptors)} descriptors but the ground "
+                         f"truth has {truth.n_frames} frames")
+    _, heading, _ = mocap.root_trajectory(truth)
+    valid = np.array([usable(d) for d in descriptors], dtype=bool)
+    n_features = descriptors[0].params.n_features if descriptors else 0
+    rows = np.zeros((len(descriptors), n_features))
+    for i in np.flatnonzero(valid):
+        rows[i] = rotate(descriptors[i], np.array([-heading[i]]))[0]
+    latent = np.full((len(descriptors), model.latent_dim), np.nan)
+    if valid.any():
+        latent[valid] = model.descriptor_to_latent(rows[valid])[0]
+    return latent, valid
+
+
+def latent_tracking_figure(model, estimates, descriptors: Sequence, truth, *,
+                           title: str = "") -> Figure:
+    """:func:`latent_figure` of a tracked capture.
+
+    Parameters
+    ----------
+    model : gpdm_jax.model.Model
+    estimates : tracker.output.PoseEstimates
+        The track (its latent estimates).
+    descriptors : sequence of descriptor.Descriptor
+        The track's per-frame descriptors (``TrackResult.descriptors``).
+    truth : mocap.Motion
+        The capture's ground truth.
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    backmapped, valid = backmapped_latent(model, descriptors, truth)
+    return latent_figure(np.asarray(model.gpdm.latent), backmapped, estimates.latent,
+                         training_lengths=model.metadata.get("training", {}).get("sequences"),
+                         backmapped_valid=valid, tracked_valid=estimates.has_estimate,
+                         title=title)
 
 
 def strip_frames(has_estimate: np.ndarray, n: int = 6) -> np.ndarray:
@@ -232,3 +434,45 @@ def skeleton_strip_figure(silhouettes: np.ndarray, camera: Camera, frames: Seque
     axes[0].legend(loc="lower left", fontsize=7)
     fig.suptitle(title or f"camera {camera.name}: estimated (red) and true (green) skeletons")
     return fig
+
+
+def skeleton_strip(estimates, capture, *, view: int = 0, count: int = 6,
+                   title: str = "") -> Figure | None:
+    """:func:`skeleton_strip_figure` of a tracked capture: ``count`` frames of camera ``view``
+    with the estimated skeleton (on the test subject's bones, at the estimated root) and the
+    truth.
+
+    Parameters
+    ----------
+    estimates : tracker.output.PoseEstimates
+    capture : path or carve.capture.Capture
+        With ground truth.
+    view : int
+    count : int
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure or None
+        None when no frame has an estimate.
+    """
+    import mocap
+    from carve.capture import open_capture
+    from tracker.output import estimates_to_motion
+
+    cap = capture if hasattr(capture, "iter_frames") else open_capture(capture)
+    truth = cap.ground_truth()
+    if truth is None:
+        raise ValueError(f"{cap.root}: the capture has no ground truth to draw")
+    if not 0 <= view < len(cap.cameras):
+        raise ValueError(f"{cap.root}: no camera {view}; it has {len(cap.cameras)}")
+    frames = strip_frames(estimates.has_estimate, count)
+    if frames.size == 0:
+        return None
+    sils = np.stack([cap.read_frame(int(i))[view] for i in frames])
+    est_kin = mocap.forward_kinematics(estimates_to_motion(estimates, truth.skeleton,
+                                                           fps=cap.fps))
+    true_kin = mocap.forward_kinematics(truth)
+    return skeleton_strip_figure(sils, cap.cameras[view], frames.tolist(),
+                                 est_kin.positions[frames], true_kin.positions[frames],
+                                 est_kin.parents, truth_parents=true_kin.parents, title=title)

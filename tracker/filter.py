@@ -8,11 +8,12 @@ model whose arrays have the same shapes.
   GPDM dynamics mean plus noise). ``particles`` is an array ``(n_particles, ...)`` or a pytree of
   such arrays.
 - ``log_likelihood(params, particles, observation, aux) -> (log_lik (n_particles,), aux)``: the
-  log-likelihood of the frame's observation under each particle (for volpose: DESIGN.md section 7,
-  ``max_psi -||x^psi - x^p||^2 / nu - sigma^2_V(x^psi) / w``). ``aux`` is a small pytree of
-  per-frame values that the model carries from frame to frame and reports in the estimate (for
-  volpose: the best azimuth, around which the next frame searches); it must come back with the
-  structure, shapes and dtypes it went in with. Use ``()`` when a model needs none.
+  log-likelihood of the frame's observation under each particle (for volpose:
+  ``max_psi -||x^psi - x^p||^2 / nu - sigma^2_V(x^psi) / w``, :mod:`tracker.volume_model`).
+  ``aux`` is a small pytree of per-frame values that the model carries from frame to frame and
+  reports in the estimate (for volpose: the best azimuth, around which the next frame
+  searches); it must come back with the structure, shapes and dtypes it went in with. Use
+  ``()`` when a model needs none.
 - optional ``reinit(params, observation, aux, key) -> (particles, aux)``: fresh particles drawn
   from the observation alone (for volpose: around the back-mapped latent points), used when the
   tracker has lost the target. They start with uniform weights and are weighted by the
@@ -123,7 +124,9 @@ class FunctionModel:
             raise ValueError("FunctionModel.reinit must be callable or None")
 
 
-_DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
+#: Floating dtype of the particles and log-weights, also under x64 (half the memory traffic of
+#: float64, far more precision than the particle noise needs).
+DTYPE = jnp.float32
 
 
 def _is_number(value) -> bool:
@@ -134,13 +137,13 @@ def _is_number(value) -> bool:
 
 @partial(jax.tree_util.register_dataclass,
          data_fields=["resample_threshold", "reinit_log_likelihood", "reinit_after_gap"],
-         meta_fields=["scheme", "dtype"])
+         meta_fields=["scheme"])
 @dataclass(frozen=True)
 class FilterParams:
     """Settings of the filter itself (the model's own settings live in the model).
 
     A pytree: the two thresholds are traced values, so changing them (or mapping over several)
-    does not recompile; ``scheme`` and ``dtype`` are static.
+    does not recompile; ``scheme`` is static.
 
     Parameters
     ----------
@@ -158,15 +161,12 @@ class FilterParams:
         log-likelihood beats the propagated particles' best. 0 (default): never.
     scheme : {"systematic", "stratified", "multinomial", "residual"}
         Resampling scheme (:mod:`tracker.resampling`).
-    dtype : {"float32", "float64"}
-        Floating dtype of the particles and log-weights; float32 (the default) also under x64.
     """
 
     resample_threshold: float = 0.5
     reinit_log_likelihood: float = -math.inf
     reinit_after_gap: int = 0
     scheme: str = "systematic"
-    dtype: str = "float32"
 
     def __post_init__(self) -> None:
         r = self.resample_threshold
@@ -181,8 +181,6 @@ class FilterParams:
                 f"unknown resampling scheme {self.scheme!r}; use one of "
                 f"{', '.join(_kernels.SCHEMES)}"
             )
-        if self.dtype not in _DTYPES:
-            raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
 
 
 @partial(jax.tree_util.register_dataclass,
@@ -318,7 +316,7 @@ def _any(flag, batch_axis: str | None):
 def _frame_keys(key, frame):
     """The step's three keys, ``fold_in(key, 3 frame + i)`` for i = 0, 1, 2, from one threefry
     call: a ``fold_in`` then a ``split`` would be two, and on XLA:CPU each is a loop of small
-    kernels (5 iterations in the compiled program)."""
+    kernels."""
     data = 3 * frame.astype(jnp.uint32) + jnp.arange(3, dtype=jnp.uint32)
     keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, data)
     return keys[0], keys[1], keys[2]
@@ -451,14 +449,12 @@ def _reinit_jit(model, params, observation, aux, key):
 _run_jit = jax.jit(_run)
 
 
-@partial(jax.jit, static_argnames=("batched_params",))
-def _run_batch_jit(pf, states, observations, valid, keys, batched_params):
-    def run_one(params, state, obs, v, key):
-        return _run(ParticleFilter(pf.model, params, pf.config), state, obs, v, key, BATCH_AXIS)
+@jax.jit
+def _run_batch_jit(pf, states, observations, valid, keys):
+    def run_one(state, obs, v, key):
+        return _run(pf, state, obs, v, key, BATCH_AXIS)
 
-    in_axes = (0 if batched_params else None, 0, 0, 0, 0)
-    return jax.vmap(run_one, in_axes=in_axes, axis_name=BATCH_AXIS)(
-        pf.params, states, observations, valid, keys)
+    return jax.vmap(run_one, axis_name=BATCH_AXIS)(states, observations, valid, keys)
 
 
 # --- the public object ------------------------------------------------------------------------
@@ -528,17 +524,13 @@ class ParticleFilter:
                 "params and use a frozen dataclass for the model"
             ) from exc
 
-    @property
-    def dtype(self):
-        return _DTYPES[self.config.dtype]
-
     def init(self, particles: PyTree, *, aux: PyTree = (), log_weights=None) -> FilterState:
         """The belief before the first frame.
 
         Parameters
         ----------
         particles : (n_particles, ...) float, or a pytree of such arrays
-            Cast to ``config.dtype``.
+            Floating leaves are cast to :data:`DTYPE` (float32).
         aux : pytree
             Initial per-frame memory of the model (e.g. the initial heading), ``()`` if none.
         log_weights : (n_particles,) float, optional
@@ -549,7 +541,7 @@ class ParticleFilter:
         FilterState
         """
         n = _n_leading(particles, "particles")
-        dtype = self.dtype
+        dtype = DTYPE
         particles = jax.tree.map(
             lambda x: jnp.asarray(x, dtype)
             if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else jnp.asarray(x),
@@ -636,8 +628,8 @@ class ParticleFilter:
         valid = self._check_valid(valid, observations, batch=False)
         return _run_jit(self, state, observations, valid, _as_key(key))
 
-    def run_batch(self, states: FilterState, observations: PyTree, valid, keys, *,
-                  batched_params: bool = False) -> tuple[FilterState, Estimate]:
+    def run_batch(self, states: FilterState, observations: PyTree, valid, keys
+                  ) -> tuple[FilterState, Estimate]:
         """Many sequences in one compiled call: ``vmap`` of :meth:`run`.
 
         Parameters
@@ -648,9 +640,6 @@ class ParticleFilter:
         valid : (n_sequences, n_frames) bool
         keys : (n_sequences,) jax.random keys
             Sequence ``b`` gives the same result as ``run(states[b], ..., keys[b])``.
-        batched_params : bool
-            If True, ``params`` leaves also carry a leading ``n_sequences`` axis (one model
-            configuration per sequence, e.g. a learned model per subject).
 
         Returns
         -------
@@ -671,7 +660,7 @@ class ParticleFilter:
                 f"states must be stacked over {n_seq} sequences (stack_states), got log_weights "
                 f"shape {states.log_weights.shape}"
             )
-        return _run_batch_jit(self, states, observations, valid, keys, batched_params)
+        return _run_batch_jit(self, states, observations, valid, keys)
 
     @staticmethod
     def _check_valid(valid, observations, *, batch: bool) -> jax.Array:

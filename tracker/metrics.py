@@ -1,4 +1,4 @@
-"""Evaluation metrics of DESIGN.md section 9, on plain arrays.
+"""Evaluation metrics on plain arrays (docs/formats.md, "Metrics").
 
 All four take an estimate and the ground truth frame by frame, report degrees or millimetres, and
 break the error down per frame and per joint (or channel):

@@ -6,8 +6,9 @@ a root position (from the hull), a confidence and the latent estimate, or nothin
 frame it had to skip (an empty hull). :class:`PoseEstimates` holds these arrays;
 :func:`estimates_to_motion` turns them into a :class:`mocap.Motion` on an ASF skeleton (the
 training subject's, or the user's ``--skeleton``), :func:`write_estimate` writes that motion as
-``.bvh`` or ``.amc`` (+ ``.asf``), and :func:`write_frames_json` writes the per-frame record of
-DESIGN.md section 10 (``volpose track --json``).
+``.bvh`` or ``.amc`` (+ ``.asf``), and :func:`write_frames_json` writes the per-frame record
+(``volpose track --json``; docs/formats.md, "Tracking output"). Every file is written through
+:func:`carve.files.atomic_output` (re-exported here with :func:`carve.files.atomic_text`).
 
 Frame ``i`` of every output is capture frame ``i``. A frame without an estimate repeats the
 last estimate in the motion (before the first estimate: the first one that exists; with no
@@ -31,9 +32,7 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +40,7 @@ from typing import Any
 import numpy as np
 
 import mocap
+from carve.files import atomic_output, atomic_text
 from mocap import Motion, Skeleton
 
 __all__ = [
@@ -208,36 +208,6 @@ def estimates_to_motion(estimates: PoseEstimates, skeleton: Skeleton, *, fps: fl
     return mocap.with_root(motion, position, heading, tilt=tilt)
 
 
-@contextmanager
-def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary sibling of ``path``; on success it replaces ``path`` (``os.replace``).
-
-    On an error the temporary file is removed and ``path`` is left as it was, so a failed run
-    never leaves a half-written output.
-    """
-    path = Path(path)
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"{path}: folder {path.parent} does not exist; create it first")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}",
-                               dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path`` through :func:`atomic_output`; returns the path."""
-    path = Path(path)
-    with atomic_output(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
-    return path
-
-
 def skeleton_path_for(amc: str | os.PathLike) -> Path:
     """Where :func:`write_estimate` puts the ASF of an AMC.
 
@@ -387,7 +357,5 @@ def write_frames_json(estimates: PoseEstimates, path: str | os.PathLike, *,
     Path
     """
     text = json.dumps(frames_record(estimates, extra=extra), indent=1, allow_nan=False)
-    with atomic_output(path) as tmp:
-        tmp.write_text(text + "\n", encoding="utf-8")
-    return Path(path)
+    return atomic_text(path, text + "\n")
 

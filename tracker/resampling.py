@@ -88,6 +88,9 @@ def inverse_cdf(uniforms, weights) -> jax.Array:
 def ess(log_weights) -> jax.Array:
     """Effective sample size ``(sum W)^2 / sum W^2`` from log-weights (need not be normalised).
 
+    The input checked, then :func:`tracker._kernels.ess` (the one implementation, which the
+    filter's compiled step calls directly).
+
     Parameters
     ----------
     log_weights : (n,) float

@@ -1,84 +1,47 @@
-"""How JAX runs volpose's small per-frame programs on a CPU: threads and dispatch.
+"""How JAX runs volpose's small per-frame programs on a CPU: threads, dispatch and caching.
 
 volpose's hot paths are many small programs (one tracking step, one carve, one describe per
-frame), where the cost of starting a program matters more than its arithmetic. Two settings
-decide it, and :func:`configure_cpu` applies volpose's choice for both (the ``volpose``
-command does so before anything else; from Python, call it before the first JAX computation):
+frame), where starting a program and handing work between threads cost more than the
+arithmetic. :func:`configure_cpu` applies volpose's settings (the ``volpose`` command does so
+before anything else; from Python, call it before the first JAX computation). The measurements
+behind each choice are in docs/results.md, "Measurements behind the design choices".
 
-- **one thread per kernel** (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false``,
-  ``OPENBLAS_NUM_THREADS=1``). Measured on the 2-core machine: the GPDM fit took 227 s with
-  the thread pools against 12 s single-threaded under load (per objective evaluation, median
-  84 against 34 ms), and 2 cm carving 5.2 against 3.3 ms (benchmarks/gpdm.py,
-  benchmarks/carving.py). Read once, when JAX starts: only before ``import jax``. It is not
-  a single thread overall: XLA:CPU still runs each program on its intra-op pool (threads
-  named ``tf_XLAEigen``, one per schedulable core, sized when jaxlib loads) and splits its
-  YNNPACK matrix products over it, so a GPDM fit's CPU time exceeds its wall time (about
-  1.8x at budget 300). No XLA flag tried shrinks that pool (``xla_cpu_use_xnnpack``,
-  ``xla_cpu_experimental_ynn_fusion_type``, ``xla_cpu_enable_concurrency_optimized_scheduler``);
-  only the process's CPU affinity at import does.
-- **synchronous dispatch** (``jax_cpu_enable_async_dispatch = False``). By default XLA:CPU
-  hands each program above a small cost to a worker thread and the caller waits for it; on
-  the 2-core machine that hand-over alone cost 0.3-0.6 ms per call (a sum of 70,000 floats:
-  0.40 ms asynchronous, 0.03 ms inline; the seed-shaped tracking step 2.06 against 1.15 ms;
-  jax 0.10.2, load average under 1, timing scripts not shipped; ``python -m
-  benchmarks.tracking --async-dispatch`` runs the shipped benchmark the old way). Read when
-  JAX creates its CPU client (the first computation).
+On by default (a user's own ``XLA_FLAGS`` / ``OPENBLAS_NUM_THREADS`` are kept):
 
-With the single thread go two more flags:
+- **One thread per kernel** (:data:`SINGLE_THREAD_XLA_FLAG`, ``OPENBLAS_NUM_THREADS=1``):
+  Eigen's and OpenBLAS's thread pools cost more in hand-overs than they gain on programs this
+  small. Read when JAX starts: only before ``import jax``. XLA:CPU still runs each program on
+  its intra-op pool (one thread per schedulable core, sized when jaxlib loads) and splits its
+  matrix products over it; no XLA flag shrinks that pool, only the process's CPU affinity at
+  import does (the cores, below).
+- **Synchronous dispatch** (``jax_cpu_enable_async_dispatch = False``): by default XLA:CPU
+  hands each program above a small cost to a worker thread and the caller waits for it, a
+  hand-over as long as a small program itself. Read when JAX creates its CPU client (the first
+  computation); ``VOLPOSE_ASYNC_DISPATCH=1`` keeps JAX's asynchronous dispatch.
+- **Fewer loop copies** (:data:`COPY_XLA_FLAG`): XLA proves more of the buffers a ``while``
+  loop carries (a ``lax.scan`` over frames, a binary search, a threefry loop) free to update
+  in place, so it inserts fewer copies.
+- **Small loops as one kernel** (:data:`SMALL_LOOP_XLA_FLAG`): XLA:CPU compiles a ``while``
+  loop free of library calls (no library matrix product, sort or scatter) into one kernel when
+  its estimated memory traffic is under the threshold (bytes), instead of running the body's
+  kernels one by one per iteration: the descriptor rotation's binary searches and the random
+  draws' threefry loops become single kernels. A larger threshold would take in the batched
+  programs' bigger searches too, which run slower as single kernels.
 
-- ``--xla_cpu_copy_insertion_use_region_analysis=true``: XLA then proves more of the buffers
-  a ``while`` loop (a ``lax.scan`` over frames, a binary search, a threefry loop) carries from
-  one iteration to the next free to update in place, so it inserts fewer copies. volpose's
-  batch tracking step ran 443 -> 388 kernels per frame (the optimised program of
-  ``VolumeTracker.run_batch``, 125 -> 93 copies), and the scans of the seed's and volpose's
-  trackers 7-12% faster (two alternating processes each, load about 1).
-- ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=100000``
-  (:data:`SMALL_LOOP_XLA_FLAG`): XLA:CPU compiles a ``while`` loop free of library calls (no
-  matrix product handed to a library, no sort, no scatter) into one kernel when its estimated
-  memory traffic is under the threshold (bytes), instead of running the body's kernels one
-  by one per iteration. Without it the rotation's binary searches (14 iterations of about 8
-  kernels each) and the threefry loops of the random draws ran as loops of kernels. With it
-  the live tracking step ran 238 kernels per frame instead of 365 (profiles of
-  ``VolumeTracker.step``, 200 particles, 16 candidates, one process each, scripts not
-  shipped; the 365 before the step had its own program, which changed the count little: 170
-  against 168 at ``1000000000``): the 161-boundary
-  search and every threefry loop are single kernels; the searches' share fell from about 214
-  to 144 us per frame and the random draws' from 64 to 18. A larger threshold also takes in
-  the 2560-threshold search (170 kernels at ``1000000000``), but then the batched programs'
-  searches (6 sequences at once) ran slower as single kernels: ``VolumeTracker.run_batch``,
-  6 x 300 frames, 2088-2228 frames/s at ``1000000000`` and 2498-2857 at ``1000000`` against
-  2611-2859 without the option and 2877-2989 at ``100000`` (alternating processes).
+Opt-in:
 
-One more setting is opt-in: **the cores** (``VOLPOSE_CPU_CORES=N`` or
-``configure_cpu(cores=N)``): the process keeps to the first ``N`` of the CPUs it may use, set
-before JAX starts, so XLA's pool has ``N`` threads on those cores. XLA:CPU hands a program's
-kernels to its pool's threads even with synchronous dispatch (a profile of the tracking step
-showed its kernels on two threads, switching about 3 times per frame), and on the 2-core VM a
-hand-over between cores cost more than one on the same core. The live tracking step (200
-particles, volpose's flags with the small-loop threshold then at ``1000000000``, timing scripts
-not shipped) ran in 0.37-0.76 ms per frame on one core against 0.59-1.37 ms on both, over 6
-alternating pairs of processes (medians of the processes' medians 0.59 and 0.91 ms), and,
-before this release's other changes, in one process whose threads all moved between the
-settings every 300 frames, 1.02-1.05 against 1.36-1.43 ms under load. One core suits a live
-tracker fed descriptors (``python -m benchmarks.tracking --single-thread`` measures it);
-``volpose track`` (carving on a second thread, PNG decoding on a pool;
-``benchmarks.end_to_end`` at this release's threshold: 208 against 255 frames/s from
-silhouettes in memory, pipelined, and 49 against 87 from disk), training and batch work use
-every core, so it is not the default. It also compiles more slowly (the tracking benchmark's
-default step: 6.2-8.6 against 3.9-4.8 s). With this release's threshold the benchmark's default
-step ran at 2567 frames/s on one core and 1460 on both, in consecutive runs.
-
-Both can be overridden: a user's own ``XLA_FLAGS`` / ``OPENBLAS_NUM_THREADS`` are kept, and
-``VOLPOSE_ASYNC_DISPATCH=1`` keeps JAX's asynchronous dispatch.
-
-A further opt-in setting keeps compiled programs between runs: ``VOLPOSE_CACHE_DIR=DIR`` (or
-``configure_cpu(cache_dir=DIR)``) turns on JAX's persistent compilation cache in ``DIR`` for
-programs that took at least :data:`CACHE_MIN_COMPILE_S` to compile. Every ``volpose`` run
-compiles the same tracking step, re-initialisation and GPDM solver again. Measured on the
-2-core machine, ``volpose track`` of a 60-frame capture (8 cameras 1024 x 768): compile 8.7 s
-and 17.8 s wall on the first run with the cache, 3.0 s and 12.4 s on the second (8.6 s and
-17.3 s without a cache); a GPDM fit (N = 350, D = 160, 50 iterations) compiled in 0.79 s
-instead of 1.88 s. Off by default: the cache grows in a folder the user chose.
+- **The cores** (``VOLPOSE_CPU_CORES=N`` or ``configure_cpu(cores=N)``): the process keeps to
+  the first ``N`` CPUs it may use, set before JAX starts, so XLA's pool has ``N`` threads on
+  them. XLA:CPU hands a program's kernels between its pool's threads even with synchronous
+  dispatch, and a hand-over between cores costs more than one on the same core, so one core
+  suits a live tracker fed descriptors. ``volpose track`` (carving on a second thread, PNG
+  decoding on a pool), training and batch work use every core, and one core also compiles
+  more slowly, so it is not the default.
+- **The compilation cache** (``VOLPOSE_CACHE_DIR=DIR`` or ``configure_cpu(cache_dir=DIR)``):
+  JAX's persistent compilation cache in ``DIR`` for programs that took at least
+  :data:`CACHE_MIN_COMPILE_S` to compile, so that the next run does not compile the tracking
+  step, the re-initialisation and the GPDM solver again. Off by default: the cache grows in a
+  folder the user chose.
 """
 
 from __future__ import annotations

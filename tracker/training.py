@@ -1,48 +1,46 @@
 """Training a model from captures (``volpose train``): carve, describe, align, fit.
 
-For every training capture each frame is carved and described, and its descriptor is turned by
-minus the ground-truth heading (the root's yaw) into the body frame, so that the learned latent
-space does not depend on which way the performer faces: the tracker's azimuth search finds the
-heading again. The pose vectors are the 40 evaluated channels (``mocap.pose_vector``); the root's
-heading comes from the azimuth search and its position from the hull, so neither is learned.
-Frames with an empty or degenerate hull split a sequence (the GPDM dynamics never jump over a
-gap). :func:`gpdm_jax.model.fit_model` then fits every learned stage; the model file records the
-descriptor and carving settings, the skeleton and the joint set, so tracking needs nothing else.
+Every frame of every training capture is carved and described
+(:func:`descriptor.sequence.describe_frames`), and its descriptor is turned by minus the
+ground-truth heading (the root's yaw) into the body frame, so that the learned latent space
+does not depend on which way the performer faces: the tracker's heading search finds the
+heading again. The pose vectors are the 40 evaluated channels (``mocap.pose_vector``); the
+root's heading comes from the heading search and its position from the hull, so neither is
+learned. Frames without a usable hull split a sequence (the GPDM dynamics never jump over a
+gap). :func:`gpdm_jax.model.fit_model` then fits every learned stage, and the model file
+records the settings (:class:`tracker.settings.ModelSettings`), the skeleton and the joint
+set, so tracking needs nothing else.
 
-Augmentation (``augment=k``, default :data:`DEFAULT_AUGMENT`): the ground-truth motion of each
-training capture is also rendered by the studio on ``k`` random bodies in each clothing in turn
-(:mod:`studio.augment`), through the capture's own cameras, then carved and described like the
-real frames. Those descriptors join the back-mapping GP's training set (and the tracker's
-nearest-descriptor heading term), each mapped to the latent point of the real frame it copies;
-the GPDM itself is fitted on the real frames only. On the demo's chicken dance the performer
-in other clothes (petite, kimono) was tracked turned round without augmentation (heading error
-170 degrees, 14.2 degrees RMS) and is not with it (6.4 degrees heading, 11.2 RMS: ``volpose
-demo``'s table before and after); ``volpose bench`` compares the seed's unaugmented model.
-The bodies dance every :data:`DEFAULT_AUGMENT_STRIDE`-th frame only (``augment_stride``):
-at 30 fps neighbouring frames add little. Measured on ``volpose bench``'s full captures (the
-same models, the tracker's soft-neighbour search restricted to every 2nd augmented row, a
-script not shipped): mean RMS chicken 11.21/10.87/11.64 -> 11.19/10.94/11.70 degrees, salsa
-16.42/17.27/17.10 -> 16.49/17.29/17.20, high noise 13.36 -> 13.22, at 25-35% more frames/s
-in batch evaluation, and half the rendering time of training.
+Augmentation (:attr:`TrainingParams.augment`): the ground-truth motion of each training capture
+is also rendered by the studio on random bodies in other clothes (:mod:`studio.augment`)
+through the capture's own cameras, every :attr:`TrainingParams.augment_stride`-th frame, then
+carved and described like the real frames. Those descriptors join the back-mapping's training
+rows (and the tracker's nearest-descriptor heading term), each mapped to the latent point of the
+real frame it copies; the GPDM itself is fitted on the real frames only. Without them a
+performer in other clothes than the training take's was tracked turned round.
 """
 
 from __future__ import annotations
 
-import os
 import tempfile
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TrainingData", "training_data", "train", "skeleton_of", "DEFAULT_AUGMENT",
-           "DEFAULT_AUGMENT_STRIDE"]
+from carve.hull import CarvingParams
+from descriptor.cylindrical import DescriptorParams
+from tracker.params import TrainingParams
+from tracker.settings import ModelSettings
 
-#: Augmentation bodies per training capture of :func:`train` and ``volpose train``.
-DEFAULT_AUGMENT = 4
-#: The augmentation bodies dance every this many-th frame of the training capture.
-DEFAULT_AUGMENT_STRIDE = 2
+__all__ = ["TrainingData", "training_data", "train", "skeleton_of", "skeleton_text",
+           "NotConvergedWarning"]
+
+
+class NotConvergedWarning(UserWarning):
+    """The GPDM fit ended on its evaluation budget before the optimiser converged."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,26 +92,30 @@ class TrainingData:
         return runs
 
 
-def training_data(capture, *, voxel: float = 0.02, bins: tuple[int, int, int] = (5, 16, 2),
-                  max_missing: int = 0, box=None, augment: int = 0, augment_seed: int = 0,
-                  augment_stride: int = DEFAULT_AUGMENT_STRIDE,
+def training_data(capture, *, carving: CarvingParams | None = None,
+                  descriptor: DescriptorParams | None = None, box=None, augment: int = 0,
+                  augment_seed: int = 0, augment_stride: int | None = None,
                   progress: bool = True) -> TrainingData:
-    """Carve, describe and align every frame of one capture with ground truth.
+    """Carve, describe and align every frame of one capture with its ground truth.
 
     ``augment`` bodies (:func:`studio.augment.random_bodies` seeded by ``augment_seed``) dance
     the ground truth again through the capture's cameras, every ``augment_stride``-th frame
-    (see the module docstring; the other frames' augmented rows are marked not valid). The stride's
-    default is :func:`train`'s, so that asking for augmentation here gives the rows that
-    ``volpose train`` would learn from.
+    (default :attr:`TrainingParams.augment_stride`; the other frames' augmented rows are marked
+    not valid).
     """
     from tqdm import tqdm
 
     import mocap
     from carve.capture import open_capture
-    from carve.hull import build_tables, carve
-    from descriptor.cylindrical import DescriptorParams, describe, rotate
-    from tracker.tracking import MIN_SURFACE_VOXELS
+    from carve.hull import build_tables
+    from descriptor.cylindrical import rotate
+    from descriptor.sequence import describe_frames
 
+    carving = CarvingParams() if carving is None else carving
+    descriptor = DescriptorParams() if descriptor is None else descriptor
+    stride = TrainingParams().augment_stride if augment_stride is None else int(augment_stride)
+    if stride < 1:
+        raise ValueError(f"augment_stride must be >= 1, got {augment_stride}")
     cap = capture if hasattr(capture, "iter_frames") else open_capture(capture)
     truth = cap.ground_truth()
     if truth is None:
@@ -121,16 +123,16 @@ def training_data(capture, *, voxel: float = 0.02, bins: tuple[int, int, int] = 
                          "or poses.bvh); training needs it")
     poses = mocap.pose_vector(truth)
     root, heading, _ = mocap.root_trajectory(truth)
-    params = DescriptorParams(*bins)
-    tables = build_tables(cap.cameras, box=box, voxel=voxel)
-    desc = np.zeros((cap.n_frames, params.n_features))
+    tables = build_tables(cap.cameras, box=box, params=carving)
+    desc = np.zeros((cap.n_frames, descriptor.n_features))
     valid = np.zeros(cap.n_frames, bool)
     offsets = []
-    for i, sil in tqdm(cap.iter_frames(), total=cap.n_frames, desc=f"describe {cap.root.name}",
-                       unit="frame", disable=not progress):
-        d = describe(carve(sil, tables, max_missing=max_missing), params)
-        if d.empty or d.n_surface < MIN_SURFACE_VOXELS:
+    for f in tqdm(describe_frames(cap.iter_frames(), tables, descriptor, pipeline=True),
+                  total=cap.n_frames, desc=f"describe {cap.root.name}", unit="frame",
+                  disable=not progress):
+        if not f.usable:
             continue
+        i, d = f.index, f.descriptor
         valid[i] = True
         desc[i] = rotate(d, np.array([-heading[i]]))[0]
         c, s = np.cos(-heading[i]), np.sin(-heading[i])
@@ -139,25 +141,22 @@ def training_data(capture, *, voxel: float = 0.02, bins: tuple[int, int, int] = 
     if not valid.any():
         raise ValueError(f"{cap.root}: no frame has a usable hull; check the silhouettes and the "
                          "calibration (try `volpose carve --preview`)")
-    if int(augment_stride) < 1:
-        raise ValueError(f"augment_stride must be >= 1, got {augment_stride}")
-    bodies, aug, aug_valid = _augmented(cap, truth, heading, tables, params, augment,
-                                        augment_seed, max_missing, int(augment_stride), progress)
+    bodies, aug, aug_valid = _augmented(cap, truth, heading, tables, descriptor, augment,
+                                        augment_seed, stride, progress)
     return TrainingData(descriptors=desc, poses=poses, valid=valid,
                         root_offset=np.mean(offsets, axis=0), skeleton=truth.skeleton,
                         source=str(cap.root), fps=float(cap.fps), augmented=aug,
                         augmented_valid=aug_valid, bodies=bodies)
 
 
-def _augmented(cap, truth, heading, tables, params, n: int, seed: int, max_missing: int,
-               stride: int, progress: bool):
+def _augmented(cap, truth, heading, tables, params, n: int, seed: int, stride: int,
+               progress: bool):
     """Descriptors of the capture's motion on ``n`` random bodies (body frame, like the real)."""
     from tqdm import tqdm
 
-    from carve.hull import carve
-    from descriptor.cylindrical import describe, rotate
+    from descriptor.cylindrical import rotate
+    from descriptor.sequence import describe_frames
     from studio.augment import random_bodies, render_motion
-    from tracker.tracking import MIN_SURFACE_VOXELS
 
     bodies = random_bodies(n, seed)
     out = np.zeros((n, cap.n_frames, params.n_features))
@@ -166,15 +165,14 @@ def _augmented(cap, truth, heading, tables, params, n: int, seed: int, max_missi
     motion = replace(truth, values=truth.values[rendered]) if stride > 1 else truth
     for k, (subject, clothing) in enumerate(bodies):
         try:
-            frames = render_motion(motion, cap.cameras, subject, clothing)
-            for i, sil in zip(rendered, tqdm(frames, total=len(rendered), unit="frame",
-                                             desc=f"augment {k + 1}/{n} ({clothing})",
-                                             disable=not progress), strict=True):
-                d = describe(carve(sil, tables, max_missing=max_missing), params)
-                if d.empty or d.n_surface < MIN_SURFACE_VOXELS:
-                    continue
-                ok[k, i] = True
-                out[k, i] = rotate(d, np.array([-heading[i]]))[0]
+            frames = zip(rendered, render_motion(motion, cap.cameras, subject, clothing),
+                         strict=True)
+            for f in tqdm(describe_frames(frames, tables, params), total=len(rendered),
+                          unit="frame", desc=f"augment {k + 1}/{n} ({clothing})",
+                          disable=not progress):
+                if f.usable:
+                    ok[k, f.index] = True
+                    out[k, f.index] = rotate(f.descriptor, np.array([-heading[f.index]]))[0]
         except ValueError as err:  # a skeleton the studio cannot dress
             raise ValueError(f"{cap.root}: cannot render augmentation bodies ({err}); train "
                              "with --augment 0") from err
@@ -204,40 +202,39 @@ def skeleton_of(model):
         return mocap.read_asf(path)
 
 
-def train(captures: Sequence[str | os.PathLike], *, latent_dim: int = 6, balanced: bool = True,
-          max_iters: int = 300, optimiser: str = "lbfgs", seed: int = 0, voxel: float = 0.02,
-          bins: tuple[int, int, int] = (5, 16, 2), max_missing: int = 0,
-          augment: int = DEFAULT_AUGMENT, augment_stride: int = DEFAULT_AUGMENT_STRIDE,
+def train(captures: Sequence, params: TrainingParams | None = None, *,
+          carving: CarvingParams | None = None, descriptor: DescriptorParams | None = None,
           progress: bool = True):
     """Fit a :class:`gpdm_jax.model.Model` on one or more captures with ground truth.
 
     Parameters
     ----------
-    captures : sequence of paths
-        Capture folders (DESIGN.md section 3) with ground truth.
-    latent_dim, balanced, max_iters, optimiser, seed :
-        GPDM settings (see :func:`gpdm_jax.model.fit_model`).
-    voxel, bins, max_missing :
-        Carving and descriptor settings, recorded in the model.
-    augment : int
-        Augmentation bodies per capture (see the module docstring; 0: none). Seeded by
-        ``seed``.
-    augment_stride : int
-        The bodies dance every this many-th frame (default :data:`DEFAULT_AUGMENT_STRIDE`).
+    captures : sequence of paths or Capture
+        Capture folders (docs/formats.md) with ground truth.
+    params : TrainingParams, optional
+        GPDM and augmentation settings (default ``TrainingParams()``).
+    carving, descriptor : CarvingParams, DescriptorParams, optional
+        How the frames are carved and described; recorded in the model, and used again by
+        the tracker.
     progress : bool
 
     Returns
     -------
     gpdm_jax.model.Model
+        With ``metadata["settings"]`` (:class:`tracker.settings.ModelSettings`). Warns with
+        :class:`NotConvergedWarning` when the evaluation budget ended the GPDM fit.
     """
     import mocap
     from gpdm_jax.model import fit_model
 
+    params = TrainingParams() if params is None else params
+    settings = ModelSettings(CarvingParams() if carving is None else carving,
+                             DescriptorParams() if descriptor is None else descriptor, params)
     if not captures:
         raise ValueError("give at least one training capture")
-    data = [training_data(c, voxel=voxel, bins=bins, max_missing=max_missing, augment=augment,
-                          augment_seed=seed + 1000 * n, augment_stride=augment_stride,
-                          progress=progress)
+    data = [training_data(c, carving=settings.carving, descriptor=settings.descriptor,
+                          augment=params.augment, augment_seed=params.seed + 1000 * n,
+                          augment_stride=params.augment_stride, progress=progress)
             for n, c in enumerate(captures)]
     descriptors, poses = [], []
     extra_V, extra_index = [], []  # augmented descriptors and the training row each copies
@@ -254,14 +251,8 @@ def train(captures: Sequence[str | os.PathLike], *, latent_dim: int = 6, balance
     if not descriptors:
         raise ValueError("no run of 3 or more usable frames in the training captures")
     extra = ((np.concatenate(extra_V), np.concatenate(extra_index)) if extra_V else None)
-    nz, na, nr = bins
-    from descriptor.cylindrical import DescriptorParams
-
-    dp = DescriptorParams(nz, na, nr)
     metadata = {
-        "descriptor": {"nz": nz, "na": na, "nr": nr, "r_max": dp.r_max,
-                       "radius_edges": None if dp.radius_edges is None else list(dp.radius_edges),
-                       "voxel": voxel, "max_missing": max_missing},
+        "settings": settings.to_record(),
         "skeleton": skeleton_text(data[0].skeleton),
         "skeleton_name": str(data[0].skeleton.name),
         "joints": list(mocap.EVALUATED_JOINTS),
@@ -271,13 +262,25 @@ def train(captures: Sequence[str | os.PathLike], *, latent_dim: int = 6, balance
         "training": {
             "captures": [d.source for d in data],
             "augment": {
-                "bodies_per_capture": int(augment),
-                "frame_stride": int(augment_stride),
+                "bodies_per_capture": params.augment,
+                "frame_stride": params.augment_stride,
                 "bodies": [{"scale": b.scale, "leg": b.leg, "arm": b.arm, "girth": b.girth,
                             "clothing": cl} for d in data for b, cl in d.bodies],
             },
         },
     }
-    return fit_model(descriptors, poses, latent_dim=latent_dim, balanced=balanced,
-                     max_iters=max_iters, optimiser=optimiser, seed=seed, metadata=metadata,
-                     backmap_extra=extra, progress=progress)
+    model = fit_model(descriptors, poses, latent_dim=params.latent_dim,
+                      balanced=params.balanced, max_iters=params.evaluations,
+                      optimiser=params.optimiser, seed=params.seed, metadata=metadata,
+                      backmap_extra=extra, progress=progress)
+    _warn_if_not_converged(model, params)
+    return model
+
+
+def _warn_if_not_converged(model, params: TrainingParams) -> None:
+    gpdm = model.metadata.get("training", {}).get("stages", {}).get("gpdm", {})
+    if gpdm.get("converged") is False:
+        warnings.warn(NotConvergedWarning(
+            f"the GPDM fit used its whole budget of {params.evaluations} evaluations without "
+            "converging; give more (TrainingParams(evaluations=...), volpose train "
+            "--evaluations N)"), stacklevel=3)

@@ -1,96 +1,60 @@
-"""The GPDM tracking model of DESIGN.md section 7, as a :class:`tracker.filter.TrackingModel`.
+"""The GPDM tracking model: particles in the latent space, weighted by the turned volume.
 
-Particles live in the GPDM latent space. Each frame's observation is the hull's surface voxels
-prepared for rotation (:class:`VolumeObservation`: per voxel a sorted key holding its bin and
-its azimuth fraction, padded, plus the voxel count). For each azimuth candidate ``psi`` around
-the previous heading the descriptor turned by ``-psi`` (into the body frame the model was
-trained in), ``V^psi``, is back-mapped to the latent space, ``x^psi``, and each particle is
-weighted by::
+:class:`GPDMVolumeModel` is the :class:`tracker.filter.TrackingModel` the tracker's particle
+filter runs. Each frame's observation is the hull's surface voxels prepared for rotation
+(:class:`VolumeObservation`). For each heading candidate ``psi`` the descriptor turned by
+``-psi`` into the body frame the model was trained in, ``V^psi``, is back-mapped to a latent
+point ``x^psi``, and each particle ``x_p`` is weighted by::
 
     log w_p = max_psi [ -||x^psi - x_p||^2 / nu  -  e(psi) / w ]
 
-The rotation, the back-mapping GP and the second term are vmapped over the candidates and
-broadcast over the particles inside the filter's one jitted step. Two choices of ``e`` (the
-static ``heading_term``):
+Rotation, back-mapping and the heading term ``e`` are vmapped over the candidates inside the
+filter's one jitted step. ``e`` (:attr:`TrackingParams.heading_term`) is the squared distance
+of ``V^psi`` to the nearest training descriptor (``"nearest"``), or the seed method's GPDM
+observation variance at ``x^psi`` (``"variance"``), which is low near every training point
+whatever the turn and so confuses front and back.
 
-- ``"variance"``: the seed's eq. (4), ``e = sigma^2_V(x^psi)``, the GPDM observation variance;
-- ``"nearest"`` (volpose's default): ``e = min_j ||V^psi - V_j||^2``, the squared distance of the
-  turned descriptor to the nearest training descriptor. Measured on a simulated chicken dance
-  (train subject 18, test subject 19 in another body preset, 64 candidates over the circle), the
-  variance's minimum found the true heading within 30 degrees on 21% of the frames (median error
-  170 degrees: front and back confused, because the back-mapping always lands near training
-  points, where the variance is low whatever the turn), the nearest distance on 88% (median 5
-  degrees).
+Back-mapping (:attr:`TrackingParams.back_mapping`): the seed method's GP (``"gp"``), or the
+soft nearest training descriptors (``"neighbours"``): ``x^psi`` is the softmax-weighted mean
+of the training rows' latent points, with weights ``exp(-(d2_j - d2_min) / max(t d2_min, f
+s2))`` (``t`` the temperature, ``s2`` the squared descriptor distance of one training step,
+``f`` the floor). It reuses the distances the ``"nearest"`` term needs, evaluates no GP per
+candidate, and a volume unlike any training one lands among the latent points of the volumes
+it resembles. Augmentation bodies' rows carry the latent point of the frame they copy.
 
-Back-mapping (``back_mapping``): the seed maps each turned descriptor to the latent space with
-a GP (``"gp"``). volpose's default, ``"neighbours"``, reuses the ``(n_psi, N)`` squared
-distances to the training descriptors that the ``"nearest"`` term needs anyway: ``x^psi`` is
-the softmax-weighted mean of the training rows' latent points, weights
-``exp(-(d2_j - d2_min) / max(t d2_min, f s2))`` with ``t = neighbour_temperature``, ``s2`` the
-median squared distance between consecutive training descriptors (one training step) and
-``f = neighbour_floor`` (augmentation bodies' rows carry the latent point of the frame they
-copy). The floor widens the weights where one training step is large against ``d2_min`` (a
-sparse training set); on the bench's 30 fps captures ``t d2_min`` is the larger of the two.
-Soft neighbours need a dense training set: on the 60-frame toy of tests/tracker (12 degrees of
-phase per frame) the heading lagged the turn with them (median error 4-71 degrees over seeds
-and floors 0.5-4) and not with the GP (7-10), so the toy's tests use ``"gp"``. No GP is
-evaluated per candidate, and a descriptor unlike any training one (a broad body, a noisy
-hull) no longer lands wherever the GP's smooth interpolation puts it but among the latent
-points of the volumes it resembles.
-Measured on the captures of ``volpose bench accuracy`` (full settings; the same trained
-models; a script not shipped), mean RMS joint-angle error per test subject, GP against soft
-neighbours (with ``w_scale`` 1.0 in both): chicken tall/petite/broad 11.67/11.01/14.49 ->
-11.14/10.83/11.80 degrees, salsa 17.85/18.15/19.89 (``w_scale`` 2.0) -> 16.24/17.47/17.01,
-chicken at high noise 15.82 -> 13.68; one hard nearest neighbour: 11.23/11.10/11.96 and
-16.07 (``w_scale`` 2.0). The GP's error on the broad subject was in the legs (tibia 28 degrees
-against 18 for the nearest training pose). ``neighbour_temperature`` 0.1 and ``w_scale`` 1.0
-were chosen on those same test captures (0.05/0.1/0.25 and 0.5/1/2/4 tried): there was no
-held-out set, so the margin over the seed on new data is likely smaller.
+Front and back (:attr:`TrackingParams.front_back`): a body seen from above looks alike turned
+by half a turn, and a window around the previous heading could never undo a front-back
+mistake. So half of the candidates are centred on the previous heading and half on its
+opposite, and a two-state hidden Markov model on which side is right accumulates each side's
+evidence (its best heading term) frame after frame; the tracker turns round only when the
+accumulated evidence says so. The log-odds ride in the filter's ``aux["side"]``.
 
-The heading is the candidate that the weighted particle cloud supports best; it is carried to
-the next frame (the filter's ``aux``) and is where the next frame's candidates are centred.
+``reinit`` searches the whole circle (``n_search`` headings), takes the heading with the
+smallest ``e`` and places the particles around its back-mapped point: for the first frame and
+whenever the tracker has lost the person.
 
-Front and back (``front_back=True``, volpose's default): a body seen from above looks much the
-same turned by half a turn, and a window around the previous heading can never correct a
-front-back mistake made at the first frame. So half of the candidates are centred on the
-previous heading and half on the opposite one, and a two-state hidden Markov model on "which
-side is right" (switching probability ``switch_prob`` per frame) accumulates the evidence of
-both windows frame after frame. The evidence of a side is its best heading term,
-``-min e / w`` over its window (not the particles' distance term, which favours whichever side
-the particles have been following, right or wrong). The tracker turns round only when the
-accumulated evidence says so, not on one ambiguous frame; the log-odds of the current side ride
-in ``aux["side"]``. Measured once on the demo's chicken captures (a model with augmentation,
-``TrackingParams(front_back=False)`` against the default, by a script not shipped): the mean
-heading error of the two subjects whose tracking started turned round fell from 63-72 to 41-45
-degrees. tests/tracker/test_tracking.py checks a wrong start is turned round.
-
-
-With ``neighbour_pose`` the same soft-neighbour weights also average the training rows' pose
-latents, and the chosen candidate's rides in ``aux["pose_z"]``: the tracker blends it with the
-particles' pose (:attr:`tracker.tracking.TrackingParams.neighbour_pose_weight`).
-
-``reinit`` searches the whole circle (``n_search`` candidates), takes the candidate with the
-smallest ``e`` and places the particles around its back-mapped point: used for the first frame
-and whenever the tracker has lost the person.
+:meth:`GPDMVolumeModel.from_model` builds the model and its arrays from a trained model file
+(:mod:`tracker.model_arrays`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from descriptor import _kernels as dk
 from tracker._kernels import gp_mean, gp_variance, standard_normal
+from tracker.params import TrackingParams
 
-__all__ = ["VolumeObservation", "GPDMVolumeModel", "PAD_KEY", "HEADING_TERMS",
-           "HEADING_SEARCHES", "BACK_MAPPINGS"]
+if TYPE_CHECKING:
+    from descriptor.cylindrical import Descriptor
+    from gpdm_jax.model import Model
 
-HEADING_TERMS = ("nearest", "variance")
-HEADING_SEARCHES = ("particles", "window")
-BACK_MAPPINGS = ("neighbours", "gp")
+__all__ = ["VolumeObservation", "GPDMVolumeModel", "PAD_KEY", "observation_from_descriptor",
+           "stack_observations"]
 
 
 class VolumeObservation(NamedTuple):
@@ -113,81 +77,117 @@ class VolumeObservation(NamedTuple):
 PAD_KEY = 2**31 - 1
 
 
-@dataclass(frozen=True)
-class GPDMVolumeModel:
-    """Static part of the model (hashable: compiled into the step).
+def observation_from_descriptor(descriptor: Descriptor, capacity: int | None = None
+                                ) -> VolumeObservation:
+    """The tracker's observation of one frame.
 
     Parameters
     ----------
-    nz, na, nr : int
-        Descriptor bins.
-    psi_offsets : tuple of float
-        Azimuth candidates relative to the previous heading (radians).
-    n_particles : int
-        Particles drawn by ``reinit``.
-    n_search : int
-        Candidates over the whole circle for ``reinit``.
-    heading_term : {"nearest", "variance"}
-        The second term of the weight (see the module docstring).
+    descriptor : descriptor.Descriptor
+        From :func:`descriptor.describe`.
+    capacity : int, optional
+        Pad the keys to this many voxels, so that frames stack into one array (a descriptor
+        padded to more is kept as it is: :func:`stack_observations` pads the others to it).
+    """
+    keys, n = descriptor.rotation_data()
+    keys = jnp.asarray(keys, jnp.int32)
+    if capacity is not None and capacity > keys.shape[0]:
+        keys = _pad_keys(keys, capacity)
+    return VolumeObservation(keys, jnp.asarray(n, jnp.int32))
 
-    The arrays live in ``params`` (see :func:`make_params` in :mod:`tracker.tracking`):
-    ``obs_var`` (:class:`tracker._kernels.VarianceGP` of the GPDM observation map, float64: the
-    seed's variance term), ``dyn32`` and ``backmap32``
-    (float32 :class:`tracker._kernels.MeanGP` of the dynamics and the back-mapping),
-    ``train_V32`` (the back-mapping's training descriptors), ``nu``, ``w``, ``dyn_sigma``,
-    ``reinit_sigma`` and ``psi_sigma`` (scalars).
-    front_back : bool
-        Two windows, around the heading and its opposite, and an HMM on the side (see the
-        module docstring).
-    switch_prob : float
-        The HMM's switching probability per frame.
-    back_mapping : {"neighbours", "gp"}
-        How a turned descriptor becomes a latent point ``x^psi`` (see the module docstring).
-    neighbour_temperature : float
-        ``"neighbours"`` only: the width of the soft nearest-neighbour weights, relative to
-        the nearest squared distance.
-    projected : bool
-        The distances to the training descriptors take their cross term in a principal
-        subspace (``params`` then holds ``desc_mean``, ``desc_basis`` and ``train_C32``, and
-        ``train_V32_sq`` is ``|V_j - mean|^2``); False: in the full descriptor.
-    neighbour_pose : bool
-        ``"neighbours"`` only: also average the training rows' pose latents (``params``:
-        ``train_Z32``) with the soft-neighbour weights of each candidate, and carry the chosen
-        candidate's in ``aux["pose_z"]`` (see :attr:`tracker.tracking.TrackingParams.
-        neighbour_pose_weight`).
+
+def _pad_keys(keys: jax.Array, size: int) -> jax.Array:
+    return jnp.pad(keys, (0, size - keys.shape[0]), constant_values=PAD_KEY)
+
+
+def stack_observations(observations: list[VolumeObservation]) -> VolumeObservation:
+    """Frames ``[obs_t]`` -> one observation with a leading ``(n_frames,)`` axis (padded)."""
+    if not observations:
+        raise ValueError("stack_observations: give at least one frame")
+    cap = max(int(o.keys.shape[0]) for o in observations)
+    return VolumeObservation(jnp.stack([_pad_keys(o.keys, cap) for o in observations]),
+                             jnp.stack([jnp.asarray(o.n, jnp.int32) for o in observations]))
+
+
+@dataclass(frozen=True, eq=False)
+class GPDMVolumeModel:
+    """The static part of the tracking model (hashable: compiled into the filter's step).
+
+    Parameters
+    ----------
+    bins : (int, int, int)
+        Descriptor bins ``(nz, na, nr)`` of the model.
+    params : TrackingParams
+        The tracker's settings; this class reads the heading, back-mapping and HMM ones.
+
+    The arrays live in the filter's ``params`` dict (:func:`tracker.model_arrays.model_arrays`):
+    ``obs_var`` (:class:`tracker._kernels.VarianceGP`, float64: the seed's variance term),
+    ``dyn32`` and ``backmap32`` (float32 :class:`tracker._kernels.MeanGP` of the dynamics and
+    the back-mapping), ``train_V32`` / ``train_V32_sq`` (the back-mapping's training
+    descriptors and their squared norms), ``train_X32`` (their latent points), ``train_Z32``
+    (their pose latents, with :attr:`TrackingParams.neighbour_pose`), and the scalars ``nu``,
+    ``w``, ``neighbour_floor``, ``dyn_sigma``, ``reinit_sigma``.
     """
 
-    nz: int
-    na: int
-    nr: int
-    psi_offsets: tuple[float, ...]
-    n_particles: int
-    n_search: int = 32
-    heading_term: str = "nearest"
-    heading_search: str = "window"
-    front_back: bool = False
-    switch_prob: float = 0.02
-    back_mapping: str = "gp"
-    neighbour_temperature: float = 0.1
-    projected: bool = False
-    neighbour_pose: bool = False
+    bins: tuple[int, int, int]
+    params: TrackingParams = TrackingParams()
 
     def __post_init__(self) -> None:
-        if self.back_mapping not in BACK_MAPPINGS:
-            raise ValueError(f"back_mapping must be one of {BACK_MAPPINGS}, got "
-                             f"{self.back_mapping!r}")
-        if self.heading_term not in HEADING_TERMS:
-            raise ValueError(f"heading_term must be one of {HEADING_TERMS}, got "
-                             f"{self.heading_term!r}")
-        if self.heading_search not in HEADING_SEARCHES:
-            raise ValueError(f"heading_search must be one of {HEADING_SEARCHES}, got "
-                             f"{self.heading_search!r}")
-        if self.neighbour_pose and self.back_mapping != "neighbours":
-            raise ValueError("neighbour_pose needs back_mapping='neighbours'")
+        if len(self.bins) != 3 or min(self.bins) < 1:
+            raise ValueError(f"GPDMVolumeModel: bins must be three counts >= 1, got {self.bins}")
+        object.__setattr__(self, "bins", tuple(int(b) for b in self.bins))
+        if not isinstance(self.params, TrackingParams):
+            raise TypeError("GPDMVolumeModel: params must be a TrackingParams")
+
+    def _static_key(self) -> tuple:
+        """What the compiled step depends on: the bins and the settings this class reads.
+        Settings that only scale the arrays (``nu_scale``, noise levels...) are left out, so
+        trackers that differ in them share one compiled program."""
+        p = self.params
+        return (self.bins, p.n_particles, p.psi_offsets(), p.n_search, p.heading_term,
+                p.front_back, p.switch_prob, p.back_mapping, p.neighbour_temperature,
+                p.neighbour_pose)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, GPDMVolumeModel) and self._static_key() == other._static_key()
+
+    def __hash__(self) -> int:
+        return hash(self._static_key())
+
+    @classmethod
+    def from_model(cls, model: Model, params: TrackingParams | None = None, *,
+                   probes=None) -> tuple[GPDMVolumeModel, dict]:
+        """The tracking model of a trained model file and its arrays (the filter's params).
+
+        ``probes``: where the GP means are fitted (:func:`tracker.model_arrays.gp_probes`),
+        if the caller has them.
+        """
+        from tracker.model_arrays import model_arrays
+        from tracker.settings import settings_of
+
+        params = TrackingParams() if params is None else params
+        vm = cls(settings_of(model).descriptor.bins, params)
+        return vm, model_arrays(model, params, probes=probes)
 
     @property
-    def per_particle(self) -> bool:
-        return self.heading_search == "particles"
+    def nz(self) -> int:
+        return self.bins[0]
+
+    @property
+    def na(self) -> int:
+        return self.bins[1]
+
+    @property
+    def nr(self) -> int:
+        return self.bins[2]
+
+    @property
+    def n_particles(self) -> int:
+        return self.params.n_particles
+
+    @property
+    def n_search(self) -> int:
+        return self.params.n_search
 
     def grid(self, dtype=jnp.float32) -> jax.Array:
         """The ``n_search`` headings of the whole-circle grid, radians in [0, 2 pi)."""
@@ -224,34 +224,27 @@ class GPDMVolumeModel:
         turned descriptors, if the caller has them (:meth:`rotated_grid`)."""
         V = (self.rotated(observation, psis) if V is None else V).astype(jnp.float32)
         d2 = nearest = z_psi = None
-        if self.heading_term == "nearest" or self.back_mapping == "neighbours":
-            if self.projected:
-                # ||a - b||^2 = |a - mu|^2 + |b - mu|^2 - 2 (a - mu).(b - mu), the cross term
-                # in the training descriptors' leading principal components (see
-                # neighbour_dims in tracker.tracking.TrackingParams).
-                Vc = V - params["desc_mean"][None, :]
-                cross = (Vc @ params["desc_basis"]) @ params["train_C32"].T
-                vv = jnp.sum(Vc * Vc, axis=1)
-            else:
-                # ||a - b||^2 = |a|^2 - 2 a.b + |b|^2: one (n_psi, N) matrix product.
-                cross = V @ params["train_V32"].T
-                vv = jnp.sum(V * V, axis=1)
+        p = self.params
+        if p.heading_term == "nearest" or p.back_mapping == "neighbours":
+            # ||a - b||^2 = |a|^2 - 2 a.b + |b|^2: one (n_psi, N) matrix product.
+            cross = V @ params["train_V32"].T
+            vv = jnp.sum(V * V, axis=1)
             d2 = jnp.maximum(vv[:, None] - 2.0 * cross + params["train_V32_sq"][None, :], 0.0)
             nearest = jnp.min(d2, axis=1)
-        if self.back_mapping == "neighbours":
+        if p.back_mapping == "neighbours":
             # Soft nearest neighbours: training rows within a few times the nearest squared
             # distance share the weight, so a volume between two training volumes lands
             # between their latent points, and a noisy one (every distance large) averages
             # more of them.
-            scale = jnp.maximum(self.neighbour_temperature * nearest,
+            scale = jnp.maximum(p.neighbour_temperature * nearest,
                                 params["neighbour_floor"].astype(nearest.dtype))
             weights = jax.nn.softmax(-(d2 - nearest[:, None]) / scale[:, None], axis=1)
             x_psi = weights @ params["train_X32"]
-            if self.neighbour_pose:
+            if p.neighbour_pose:
                 z_psi = weights @ params["train_Z32"]
         else:
             x_psi = gp_mean(params["backmap32"], V)
-        if self.heading_term == "variance":
+        if p.heading_term == "variance":
             e = gp_variance(params["obs_var"], x_psi).astype(jnp.float32)
         else:
             e = nearest
@@ -266,25 +259,14 @@ class GPDMVolumeModel:
     # -- the TrackingModel protocol -----------------------------------------------------------
 
     def propagate(self, params, particles, key):
-        x = particles[:, :-1] if self.per_particle else particles
-        # A split only where a second draw needs it (each threefry call is a loop of small
-        # kernels on XLA:CPU).
-        k_x, k_psi = jax.random.split(key) if self.per_particle else (key, None)
-        mean = gp_mean(params["dyn32"], x).astype(particles.dtype)
-        x = mean + params["dyn_sigma"].astype(particles.dtype) * standard_normal(
-            k_x, x.shape, particles.dtype)
-        if not self.per_particle:
-            return x
-        psi = particles[:, -1] + params["psi_sigma"].astype(particles.dtype) * standard_normal(
-            k_psi, particles[:, -1].shape, particles.dtype)
-        return jnp.concatenate([x, _wrap(psi)[:, None]], axis=1)
+        mean = gp_mean(params["dyn32"], particles).astype(particles.dtype)
+        return mean + params["dyn_sigma"].astype(particles.dtype) * standard_normal(
+            key, particles.shape, particles.dtype)
 
     def log_likelihood(self, params, particles, observation, aux):
-        if self.per_particle:
-            return self._ll_particles(params, particles, observation, aux)
-        if self.front_back:
+        if self.params.front_back:
             return self._ll_front_back(params, particles, observation, aux)
-        psis = aux["heading"] + jnp.asarray(self.psi_offsets, aux["heading"].dtype)
+        psis = aux["heading"] + jnp.asarray(self.params.psi_offsets(), aux["heading"].dtype)
         x_psi, e, z_psi = self.candidates(params, observation, psis)
         x_psi = x_psi.astype(particles.dtype)
         d2 = jnp.sum((particles[:, None, :] - x_psi[None, :, :]) ** 2, axis=-1)  # (n_p, n_psi)
@@ -303,7 +285,7 @@ class GPDMVolumeModel:
     def _ll_front_back(self, params, particles, observation, aux):
         # Candidates around the previous heading (side A) and around its opposite (side B).
         h = aux["heading"]
-        offsets = jnp.asarray(self.psi_offsets, h.dtype)
+        offsets = jnp.asarray(self.params.psi_offsets(), h.dtype)
         m = offsets.shape[0]
         psis = jnp.concatenate([h + offsets, h + jnp.pi + offsets])
         x_psi, e, z_psi = self.candidates(params, observation, psis)
@@ -320,7 +302,8 @@ class GPDMVolumeModel:
         # probability, then this frame's evidence.
         odds = aux["side"].astype(particles.dtype)
         la, lb = jax.nn.log_sigmoid(odds), jax.nn.log_sigmoid(-odds)
-        stay, move = jnp.log1p(-self.switch_prob), jnp.log(self.switch_prob)
+        switch = self.params.switch_prob
+        stay, move = jnp.log1p(-switch), jnp.log(switch)
         qa = jnp.logaddexp(stay + la, move + lb)
         qb = jnp.logaddexp(move + la, stay + lb)
         post = (qa + score_a) - (qb + score_b)
@@ -338,54 +321,18 @@ class GPDMVolumeModel:
         )
         return side_ll, self._chosen(new_aux, z_psi, best)
 
-    def _ll_particles(self, params, particles, observation, aux):
-        # Every particle carries its own heading: the descriptor is turned to each of the
-        # grid's headings once per frame, and each particle reads the grid cell of its heading.
-        # Both front and back stay represented until the dynamics tell them apart.
-        grid = self.grid(particles.dtype)
-        x_grid, e_grid, z_grid = self.candidates(params, observation, grid,
-                                                 self.rotated_grid(observation))
-        x, psi = particles[:, :-1], particles[:, -1]
-        step = 2 * jnp.pi / self.n_search
-        cell = jnp.mod(jnp.round(psi / step).astype(jnp.int32), self.n_search)
-        d2 = jnp.sum((x - x_grid[cell].astype(x.dtype)) ** 2, axis=-1)
-        ll = (-d2 / params["nu"] - e_grid[cell] / params["w"]).astype(particles.dtype)
-        # Heading: circular mean of the particles near the best one, weighted by likelihood.
-        best = jnp.argmax(ll)
-        near = jnp.abs(_wrap(psi - psi[best])) < jnp.pi / 2
-        wts = jnp.where(near, jnp.exp(ll - ll[best]), 0.0)
-        heading = jnp.arctan2(jnp.sum(wts * jnp.sin(psi)), jnp.sum(wts * jnp.cos(psi)))
-        new_aux = dict(aux)
-        new_aux.update(
-            heading=heading.astype(aux["heading"].dtype),
-            backmap=x_grid[cell[best]].astype(aux["backmap"].dtype),
-            variance=e_grid[cell[best]].astype(aux["variance"].dtype),
-        )
-        return ll, self._chosen(new_aux, z_grid, cell[best])
-
     def reinit(self, params, observation, aux, key):
         n = self.n_particles
         psis = self.grid(aux["heading"].dtype)
         x_psi, e, z_psi = self.candidates(params, observation, psis,
                                           self.rotated_grid(observation))
-        k_cell, k_x, k_jit = jax.random.split(key, 3)
-        if self.per_particle:
-            # Headings drawn in proportion to exp(-e / w): every plausible turn (typically the
-            # true one and its front-back mirror) gets particles.
-            cells = jax.random.categorical(k_cell, -e / params["w"], shape=(n,))
-            best = jnp.argmin(e)
-            jitter = (jax.random.uniform(k_jit, (n,), aux["heading"].dtype) - 0.5) * (
-                2 * jnp.pi / self.n_search)
-        else:
-            best = jnp.argmin(e)
-            cells = jnp.full((n,), best)
-            jitter = jnp.zeros((n,), aux["heading"].dtype)
-        centre = x_psi[cells].astype(aux["backmap"].dtype)
+        best = jnp.argmin(e)
+        centre = jnp.broadcast_to(x_psi[best].astype(aux["backmap"].dtype),
+                                  (n, x_psi.shape[1]))
+        # The second of three keys, as the draws have always been made (same numbers).
+        k_x = jax.random.split(key, 3)[1]
         noise = standard_normal(k_x, centre.shape, centre.dtype)
         particles = centre + params["reinit_sigma"].astype(centre.dtype) * noise
-        if self.per_particle:
-            particles = jnp.concatenate(
-                [particles, _wrap(psis[cells] + jitter).astype(particles.dtype)[:, None]], axis=1)
         # The side's log-odds start from this frame alone: the best heading against its
         # opposite, by the heading term.
         opposite = jnp.mod(best + self.n_search // 2, self.n_search)

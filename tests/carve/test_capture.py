@@ -460,7 +460,7 @@ def test_ground_truth_absent_and_bad(tmp_path, written, motion):
 
 def test_frames_are_aligned_for_the_carving_kernel(written):
     """Decoded frames start on a 64-byte boundary: carving takes them without a copy."""
-    from carve.hull import ALIGNMENT
+    from carve._memory import ALIGNMENT
 
     path, masks = written
     capture = open_capture(path)

@@ -265,7 +265,7 @@ def test_unaligned_and_aligned_silhouettes_carve_the_same(rig, global_random_see
 
 @pytest.mark.parametrize("shape", [(3,), (2, 5, 7), (8, 768, 1024), (1, 1, 1)])
 def test_aligned_empty(shape):
-    from carve.hull import ALIGNMENT, aligned_empty
+    from carve._memory import ALIGNMENT, aligned_empty
 
     for dtype in (bool, np.int32):
         a = aligned_empty(shape, dtype)

@@ -71,6 +71,7 @@ def test_bad_input_exits_2(capture, tmp_path, capsys):
     assert "volpose carve: error:" in capsys.readouterr().err
     assert main(["carve", str(root), "--out", str(tmp_path / "v"), f"--box={BOX}",
                  "--max-missing", "9"]) == 2
-    assert "max_missing" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "max-missing" in err or "max_missing" in err
     assert main(["describe", str(root), "--out", str(tmp_path / "d.txt"), f"--box={BOX}"]) == 2
     assert not (tmp_path / "d.txt").exists()

@@ -1,6 +1,6 @@
 """Slow, obvious reference of the cylindrical descriptor (a loop over surface voxels).
 
-Follows DESIGN.md section 5 as documented in :mod:`descriptor.cylindrical`, in float64 with
+Follows the definition documented in :mod:`descriptor.cylindrical`, in float64 with
 ``atan2``: axis through the centroid of the occupied voxels, height relative to the occupied
 extent (voxel faces), radius relative to the height, counts per bin.
 """

@@ -163,7 +163,8 @@ def test_cli_synth_writes_a_capture_and_reports_bad_input(take, tmp_path, capsys
     assert "2 frames" in capsys.readouterr().out
     assert main(["synth", str(take), "--out", str(tmp_path / "x"), "--subject", "giant"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("volpose synth: error: unknown subject 'giant'")
+    assert len(err) == 1
+    assert err[0].startswith("volpose synth: error: --subject: unknown subject 'giant'")
     assert not (tmp_path / "x").exists()
 
 

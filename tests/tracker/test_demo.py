@@ -7,10 +7,10 @@ every per-subject file must be written. Sizes are reduced (images, voxels, frame
 to fit the test budget.
 
 The test subject dances motion the model was trained on (frames 60:90 of the training take
-18_15, inside its 48:108), so the bar measures the tracker, not the data: on the demo's own
-cross-performer windows even an oracle that picks the nearest training pose for every frame
-only reaches 0.8 of the mean-pose error (``nearest_training_pose_rms``; 0.56 and 0.83 on the
-full chicken and salsa protocol), so a 60% bar there would be unreachable by construction.
+18_15, inside its 48:108), so the bar measures the tracker, not the data: across performers
+even the nearest-training-pose oracle (:func:`tracker.baselines.nearest_training_pose_rms`)
+comes near or above 60% of the mean-pose error (docs/results.md), so a bar there would be
+set by the data.
 """
 
 from __future__ import annotations
@@ -19,11 +19,9 @@ import json
 import math
 from dataclasses import replace
 
-import numpy as np
 import pytest
 
-from tracker.demo import CHICKEN, QUICK, Dance, DemoSettings, mean_pose, run_demo
-from tracker.figures import strip_frames
+from tracker.demo import CHICKEN, QUICK, Dance, DemoSettings, run_demo
 
 #: The issue's bar: tracking RMS at most this fraction of the mean-pose baseline's.
 MAX_RATIO = 0.6
@@ -35,9 +33,7 @@ TINY = replace(
                   "18_15.amc", (60, 90), (("tall", "kimono"),)),),
     width=320, height=240, voxel=0.035, max_iters=40, n_particles=None, strip_count=3,
 )
-# n_particles None: the default tracker (120 particles; 200 until the neighbours' pose blend).
-# With 100 the ratio below was 0.61 (0.58 with 200) once the soft-neighbour back-mapping became
-# the default (0.60 before).
+# n_particles None: the default tracker (TrackingParams().n_particles).
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +87,8 @@ def test_demo_end_to_end(tiny_demo):
 
 @pytest.mark.slow
 def test_demo_meets_the_issue_bar(tiny_demo):
-    """Issue 5's bar. (Before training-set augmentation and the front-back search the heading
-    came out half a turn off, 172 degrees, and the ratio was 0.76-0.82: this body in a kimono
-    matched the training skirt better when turned round.)"""
+    """Issue 5's bar, and a heading that is not half a turn off (a body in other clothes than
+    the training take's can match the training descriptors better when turned round)."""
     _, result = tiny_demo
     (r,) = result.results
     ev, base = r.evaluation, r.baseline
@@ -101,22 +96,6 @@ def test_demo_meets_the_issue_bar(tiny_demo):
         f"tracking RMS {ev.rms_deg:.2f} deg is {r.ratio:.2f} of the mean-pose baseline's "
         f"{base.rms_deg:.2f} deg (want <= {MAX_RATIO}); heading error {ev.heading_deg:.1f} deg")
     assert ev.heading_deg < 30, ev.heading_deg
-
-
-def test_mean_pose_is_circular():
-    a = np.deg2rad(np.array([[179.0, 10.0], [-179.0, 30.0]]))
-    m = np.rad2deg(mean_pose(a))
-    assert abs(abs(m[0]) - 180.0) < 1e-9  # not 0: the mean of 179 and -179 is 180
-    assert m[1] == pytest.approx(20.0)
-    with pytest.raises(ValueError, match="n_frames"):
-        mean_pose(np.zeros((0, 40)))
-
-
-def test_strip_frames_spread_over_estimated_frames():
-    has = np.array([False, True, True, False, True, True, True, False])
-    assert strip_frames(has, 3).tolist() == [1, 4, 6]
-    assert strip_frames(has, 10).tolist() == [1, 2, 4, 5, 6]
-    assert strip_frames(np.zeros(4, bool), 3).size == 0
 
 
 def test_settings_are_checked():

@@ -129,14 +129,23 @@ def gap_run(rw_filter):
 
 
 def test_scan_equals_frame_by_frame(rw_filter, gap_run):
-    state, _, ys, valid, key, final, est = gap_run
+    """The live step and the scan are two compiled programs: XLA may order a reduction
+    differently in each (and differently on another CPU), which with resampling on can move a
+    systematic-resampling point across a CDF step. So they are compared with resampling off
+    (the threshold is traced: no recompilation), to the float32 tolerance of the vmap checks
+    below (:data:`VMAP_RTOL`)."""
+    pf = _no_resampling(rw_filter)
+    state, _, ys, valid, key, _, _ = gap_run
+    final, est = pf.run(state, ys, valid, key)
     s, per_frame = state, []
     for t in range(len(valid)):
-        s, e = rw_filter.step(s, ys[t], bool(valid[t]), key)  # the same key: frames are folded in
+        s, e = pf.step(s, ys[t], bool(valid[t]), key)  # the same key: frames are folded in
         per_frame.append(e)
     stacked = jax.tree.map(lambda *x: np.stack(x), *per_frame)
-    _assert_trees_equal(stacked, est)
-    _assert_trees_equal(s, final)
+    for got, want in zip(jax.tree.leaves((stacked, s)), jax.tree.leaves((est, final)),
+                         strict=True):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=VMAP_RTOL,
+                                   atol=VMAP_ATOL)
     assert int(final.frame) == len(valid)
 
 
@@ -229,7 +238,7 @@ def test_degenerate_frame_gives_no_estimate_not_nan(rw_filter):
 # with many particles), after which the two runs are different but equally valid samples. So the
 # vmap checks switch resampling off (the threshold is traced: no recompilation) and compare to a
 # float32 tolerance; the re-initialisation hook stays on (its decision is robust to an ulp).
-# Resampling itself is checked exactly by the scan == step test and statistically above.
+# Resampling itself is checked statistically above and by tests/tracker/test_resampling.py.
 VMAP_RTOL, VMAP_ATOL = 1e-4, 1e-5
 
 
@@ -262,21 +271,18 @@ def test_vmap_over_sequences_equals_each_alone(rw_filter):
     assert abs(float(est.mean[0, -1, 0]) - float(est.mean[1, -1, 0])) > 4.0
 
 
-def test_run_batch_over_configurations(rw_filter, gap_run):
-    # One model configuration per sequence (batched params, here the process noise): the same as
-    # each filter alone (the shapes of gap_run, so each alone reuses its compiled run).
+def test_new_params_reuse_the_compiled_run(rw_filter, gap_run):
+    # The model's arrays are traced: another configuration of the same shapes (here the process
+    # noise) runs through the same compiled scan and really changes the answer.
+    from tracker import filter as pf_mod
+
     pf = _no_resampling(rw_filter)
     state, _, ys, valid, key, _, _ = gap_run
-    params = [RW_PARAMS, {**RW_PARAMS, "q": jnp.float32(0.4)}]
-    pf_batch = replace(pf, params=jax.tree.map(lambda *x: jnp.stack(x), *params))
-    keys = jax.random.split(key, 2)
-    _, est = pf_batch.run_batch(stack_states([state, state]), np.stack([ys, ys]),
-                                np.stack([valid, valid]), keys, batched_params=True)
-    for b in range(2):
-        _, est_b = replace(pf, params=params[b]).run(state, ys, valid, keys[b])
-        _assert_batch_equals(est, b, est_b)
-    # More process noise really changes the answer (the batch did not reuse one config).
-    assert np.max(np.abs(np.asarray(est.mean[0]) - np.asarray(est.mean[1]))) > 0.05
+    _, est_a = pf.run(state, ys, valid, key)
+    compiled = pf_mod._run_jit._cache_size()
+    _, est_b = replace(pf, params={**RW_PARAMS, "q": jnp.float32(0.4)}).run(state, ys, valid, key)
+    assert pf_mod._run_jit._cache_size() == compiled
+    assert np.max(np.abs(np.asarray(est_a.mean) - np.asarray(est_b.mean))) > 0.05
 
 
 def test_pytree_particles_and_dtypes_under_x64():

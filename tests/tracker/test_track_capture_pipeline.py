@@ -15,9 +15,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from descriptor.sequence import PIPELINE_DEPTH
 from tests.reference.carve_ref import body_blobs, camera_ring, ellipsoid_silhouettes
 from tests.tracker.test_volume_model import PARAMS, toy_model
-from tracker.tracking import PIPELINE_DEPTH, VolumeTracker, track_capture
+from tracker.live import track_capture
+from tracker.tracking import VolumeTracker
 
 N_FRAMES = 7
 BLANK = 3

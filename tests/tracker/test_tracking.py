@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from descriptor.cylindrical import describe
+from descriptor.sequence import usable
 from tests.tracker.test_volume_model import (
     DPARAMS,
     PARAMS,
@@ -28,7 +29,8 @@ from tests.tracker.test_volume_model import (
     toy_pose,
     toy_tracker,
 )
-from tracker.tracking import VolumeTracker, observation_from_descriptor, stack_observations
+from tracker.tracking import VolumeTracker
+from tracker.volume_model import observation_from_descriptor, stack_observations
 
 T = 40
 
@@ -52,8 +54,45 @@ def turning():
     return ph, psi, obs, valid
 
 
+#: A configuration with no discrete choice anywhere in a step: one heading candidate (no argmax
+#: over candidates), no resampling (no draw of particle indices), no re-initialisation, and the
+#: pose averaged over every particle (no systematic draw). Every output is then a smooth
+#: function of the inputs, so two *different* compiled programs (the live step against the
+#: scan, one sequence against a batch) may differ only by float32 rounding carried through the
+#: 40 frames' dynamics: XLA may order a sum differently in each (on another CPU, another way),
+#: which with resampling or an argmax can pick another particle or heading and diverge.
+SMOOTH = replace(PARAMS, n_psi=1, front_back=False, resample_threshold=0.0,
+                 reinit_log_likelihood=-1e30, reinit_after_gap=0, pose_samples=None)
+#: Frames compared across programs. Without resampling the log-weights accumulate every
+#: frame's log-likelihood, so the two programs' rounding differences grow with the frame
+#: count; over the first frames they stay at the rounding of one frame's sums.
+HORIZON = 10
+#: float32 sums of at most a few hundred terms per step (descriptor bins, latent dimensions,
+#: particles) round to a relative 6e-8 * 300 = 2e-5 at worst; the compared values (radians,
+#: latent units, weights) are O(1) and the dynamics are smooth, so 1e-4 over HORIZON frames
+#: holds with a margin on any CPU (this machine: at most 4e-6).
+SMOOTH_ATOL = 1e-4
+FIELDS = ("angles", "latent", "heading", "confidence", "ess")
+
+
+def _frames(est, b=None, horizon=None):
+    out = {name: np.asarray(getattr(est, name) if b is None else getattr(est, name)[b])
+           for name in (*FIELDS, "has_estimate", "reinitialised")}
+    return {k: v[:horizon] for k, v in out.items()}
+
+
+def _assert_close(got: dict, want: dict, atol: float, what: str) -> None:
+    for name in FIELDS:
+        np.testing.assert_allclose(got[name], want[name], rtol=0, atol=atol,
+                                   err_msg=f"{what}: {name}")
+    for name in ("has_estimate", "reinitialised"):
+        np.testing.assert_array_equal(got[name], want[name], err_msg=f"{what}: {name}")
+
+
 def test_run_equals_steps(turning):
-    tracker = toy_tracker()
+    """Stepping frame by frame with one key gives ``run``'s numbers: two different programs, so
+    compared in the smooth configuration over :data:`HORIZON` frames (see :data:`SMOOTH`)."""
+    tracker = VolumeTracker(toy_model(), SMOOTH)
     ph, psi, obs, valid = turning
     key = jax.random.key(11)
     _, ran = tracker.run(obs, valid, key)
@@ -63,31 +102,57 @@ def test_run_equals_steps(turning):
         state, est = tracker.step(state, jax.tree.map(lambda a, t=t: a[t], obs), valid[t], key)
         stepped.append(est)
     stepped = jax.tree.map(lambda *a: np.stack(a), *stepped)
-    for name in ("angles", "latent", "heading", "confidence", "ess"):
-        np.testing.assert_allclose(np.asarray(getattr(ran, name)), getattr(stepped, name),
-                                   rtol=1e-5, atol=1e-5, err_msg=name)
-    for name in ("has_estimate", "reinitialised"):
-        np.testing.assert_array_equal(np.asarray(getattr(ran, name)), getattr(stepped, name))
+    _assert_close(_frames(stepped, horizon=HORIZON), _frames(ran, horizon=HORIZON),
+                  SMOOTH_ATOL, "step against run")
     assert ran.angles.shape == (T, 40) and np.all(np.asarray(ran.has_estimate))
 
 
-def test_run_batch_equals_each_alone(turning):
+@pytest.fixture(scope="module")
+def second():
+    """Another sequence, which starts with nobody in the box (3 frames)."""
+    obs, valid = toy_observations(phases(7.5), -1.0 - np.radians(2.0) * np.arange(T))
+    valid = valid.copy()
+    valid[:3] = False
+    return obs, valid
+
+
+def _batch(tracker, pairs, keys):
+    obs = jax.tree.map(lambda *a: jnp.stack(a), *[o for o, _ in pairs])
+    return tracker.run_batch(obs, np.stack([v for _, v in pairs]), jnp.stack(keys))[1]
+
+
+def test_run_batch_keeps_sequences_apart(turning, second):
+    """In a batch each sequence is tracked as if it were alone: its numbers do not depend on
+    the other sequences (the batch's shared branches, a re-initialisation or a likelihood
+    that some other sequence needs, keep each sequence's own result). Compared within ONE
+    compiled program (the same shapes, the sequence at the same place in the batch), so they
+    are equal to the bit on any CPU, with the default settings."""
     tracker = toy_tracker()
-    ph, psi, obs_a, valid_a = turning
-    obs_b, valid_b = toy_observations(phases(7.5), -1.0 - np.radians(2.0) * np.arange(T))
-    valid_b = valid_b.copy()
-    valid_b[:3] = False  # starts with nobody in the box
-    keys = jnp.stack([jax.random.key(1), jax.random.key(2)])
-    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), obs_a, obs_b)
-    _, batch = tracker.run_batch(both, np.stack([valid_a, valid_b]), keys)
-    for b, (obs, valid) in enumerate(((obs_a, valid_a), (obs_b, valid_b))):
-        _, alone = tracker.run(obs, valid, keys[b])
-        for name in ("angles", "latent", "heading", "confidence"):
-            np.testing.assert_allclose(np.asarray(getattr(batch, name))[b],
-                                       np.asarray(getattr(alone, name)), rtol=1e-5, atol=1e-5,
-                                       err_msg=f"sequence {b}: {name}")
-        np.testing.assert_array_equal(np.asarray(batch.has_estimate)[b],
-                                      np.asarray(alone.has_estimate))
+    a, b = turning[2:], second
+    ka, kb = jax.random.key(1), jax.random.key(2)
+    mixed = _batch(tracker, [a, b], [ka, kb])
+    only_a = _batch(tracker, [a, a], [ka, ka])
+    only_b = _batch(tracker, [b, b], [kb, kb])
+    for name, m in _frames(mixed, 0).items():
+        np.testing.assert_array_equal(m, _frames(only_a, 0)[name], err_msg=f"a: {name}")
+    for name, m in _frames(mixed, 1).items():
+        np.testing.assert_array_equal(m, _frames(only_b, 1)[name], err_msg=f"b: {name}")
+    np.testing.assert_array_equal(np.asarray(mixed.has_estimate)[1, :3], False)
+
+
+def test_run_batch_equals_each_alone(turning, second):
+    """A batch gives each sequence's ``run`` numbers: two different programs, so compared in the
+    smooth configuration over :data:`HORIZON` frames (see :data:`SMOOTH`); the whole
+    sequences are compared within one program in :func:`test_run_batch_keeps_sequences_apart`.
+    """
+    tracker = VolumeTracker(toy_model(), SMOOTH)
+    a, b = turning[2:], second
+    keys = [jax.random.key(1), jax.random.key(2)]
+    batch = _batch(tracker, [a, b], keys)
+    for n, (obs, valid) in enumerate((a, b)):
+        _, alone = tracker.run(obs, valid, keys[n])
+        _assert_close(_frames(batch, n, HORIZON), _frames(alone, horizon=HORIZON),
+                      SMOOTH_ATOL, f"sequence {n}")
     np.testing.assert_array_equal(np.asarray(batch.has_estimate)[1, :3], False)
 
 
@@ -117,9 +182,9 @@ def _gap_sequence(jump_phase: float, jump_psi: float):
     for t in range(T):
         d = (describe(np.zeros((0, 3)), DPARAMS) if t == GAP.start
              else toy_descriptor(ph[t], psi[t]))
-        frames.append(observation_from_descriptor(d))
-    obs = stack_observations([o for o, _ in frames])
-    valid = np.array([v for _, v in frames])
+        frames.append(d)
+    obs = stack_observations([observation_from_descriptor(d) for d in frames])
+    valid = np.array([usable(d) for d in frames])
     assert not valid[GAP.start] and valid.sum() == T - 1
     valid[GAP] = False
     return ph, psi, obs, valid
@@ -206,7 +271,7 @@ def test_filter_beats_per_frame_backmapping(global_random_seed):
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         pts[idx] = lo + (hi - lo) * rng.random((k, 3))
         descs.append(describe(pts, DPARAMS))
-    obs = stack_observations([observation_from_descriptor(d)[0] for d in descs])
+    obs = stack_observations([observation_from_descriptor(d) for d in descs])
     runs = 5
     tracker = VolumeTracker(model, replace(PARAMS, dynamics_noise=0.1, pose_estimate="mean"))
     keys = jnp.stack([jax.random.key(global_random_seed * 10 + j) for j in range(runs)])
@@ -230,8 +295,8 @@ def test_pose_samples_give_the_weighted_mean():
     every weight is a multiple of ``1 / m`` the ``m`` drawn particles are each particle exactly
     ``m W`` times, so the mean is the weighted mean over all particles; otherwise it stays
     within the spread of the particles' poses."""
-    from tracker.tracking import _angles
-    from tracker.tracking import _pose_from_particles as pose_latent
+    from tracker.pose import angles as _angles
+    from tracker.pose import pose_from_particles as pose_latent
 
     def _pose_from_particles(args, X, lw):  # the posterior-mean pose latent, as angles
         return _angles(args, pose_latent(args, X, lw))

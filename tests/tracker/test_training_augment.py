@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import mocap
+from carve.hull import CarvingParams
 from tracker.training import training_data
 
 
@@ -21,7 +22,7 @@ def capture(tmp_path_factory):
 
 
 def test_stride_renders_every_kth_frame(capture):
-    kw = dict(voxel=0.05, augment=1, augment_seed=3, progress=False)
+    kw = dict(carving=CarvingParams(voxel=0.05), augment=1, augment_seed=3, progress=False)
     every = training_data(capture, augment_stride=1, **kw)
     half = training_data(capture, augment_stride=2, **kw)
     assert every.augmented_valid.shape == half.augmented_valid.shape == (1, 5)

@@ -6,7 +6,7 @@ move with one phase, so the descriptor is a one-to-one function of the phase and
 (40 channels, smooth in the phase) is known for every frame. Each piece is checked against a
 plain numpy computation of the same formula: the rotated descriptors against
 :func:`descriptor.rotate`, the weights against eq. (4) evaluated with the model's own GPs one
-candidate at a time, ``make_params`` against the latent steps it is defined by, and
+candidate at a time, ``model_arrays`` against the latent steps it is defined by, and
 ``reinit``'s heading against the turn the volume was given. ``toy_model`` is cached so that the
 tracking tests (tests/tracker/test_tracking.py) reuse the same fit.
 """
@@ -22,17 +22,18 @@ import numpy as np
 import pytest
 
 from descriptor.cylindrical import DescriptorParams, describe, rotate
+from descriptor.sequence import MIN_SURFACE_VOXELS, usable
 from gpdm_jax.gp import predict
 from gpdm_jax.poses import PosePCA
-from tracker.tracking import (
-    MIN_SURFACE_VOXELS,
-    TrackingParams,
-    VolumeTracker,
-    make_params,
+from tracker.model_arrays import model_arrays
+from tracker.params import TrackingParams
+from tracker.tracking import VolumeTracker
+from tracker.volume_model import (
+    PAD_KEY,
+    VolumeObservation,
     observation_from_descriptor,
     stack_observations,
 )
-from tracker.volume_model import PAD_KEY, VolumeObservation
 
 #: Frames per cycle of the toy's motion; the training take is two cycles.
 PERIOD = 30
@@ -49,9 +50,8 @@ DPARAMS = DescriptorParams(5, 16, 2, capacity=8192)
 #: test_log_likelihood_is_eq4, and the demo's tests track with them. The GP means are exact
 #: (``gp_tolerance=None``), as they were when the toy's figures in these tests were measured;
 #: the subsets are tested in test_kernels.py, and the demo's and bench's tests track with them.
-PARAMS = TrackingParams(n_particles=64, n_psi=16, n_search=16, heading_search="window",
-                        nu_scale=1.0, w_scale=1.0, dynamics_noise=0.5, back_mapping="gp",
-                        gp_tolerance=None)
+PARAMS = TrackingParams(n_particles=64, n_psi=16, n_search=16, nu_scale=1.0, w_scale=1.0,
+                        dynamics_noise=0.5, back_mapping="gp", gp_tolerance=None)
 
 _U = np.random.default_rng(0)
 _U_TORSO, _U_ARMS, _U_LEGS, _U_BELLY = (_U.random((1600, 2)), _U.random((2, 500)),
@@ -116,9 +116,9 @@ def toy_tracker() -> VolumeTracker:
 
 def toy_observations(phases, psis, **kw) -> tuple[VolumeObservation, np.ndarray]:
     """Stacked observations and validity of the toy at ``phases`` turned by ``psis``."""
-    out = [observation_from_descriptor(toy_descriptor(p, s, **kw)) for p, s in zip(phases, psis,
-                                                                                  strict=True)]
-    return stack_observations([o for o, _ in out]), np.array([v for _, v in out])
+    descs = [toy_descriptor(p, s, **kw) for p, s in zip(phases, psis, strict=True)]
+    return (stack_observations([observation_from_descriptor(d) for d in descs]),
+            np.array([usable(d) for d in descs]))
 
 
 def angle_error(a, b) -> np.ndarray:
@@ -129,9 +129,9 @@ def angle_error(a, b) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-def test_make_params_finite_positive():
+def test_model_arrays_finite_positive():
     model = toy_model()
-    p = make_params(model, PARAMS)
+    p = model_arrays(model, PARAMS)
     for name in ("nu", "w", "dyn_sigma", "reinit_sigma"):
         v = float(p[name])
         assert math.isfinite(v) and v > 0, (name, v)
@@ -149,7 +149,7 @@ def test_backmap_targets_are_the_training_latents():
     latent point of each training frame (rows beyond the frames, as augmentation adds them,
     carry the point of the frame they copy)."""
     from gpdm_jax.gp import make_posterior
-    from tracker.tracking import backmap_targets
+    from tracker.model_arrays import backmap_targets
 
     model = toy_model()
     X = np.asarray(model.gpdm.latent)
@@ -162,17 +162,17 @@ def test_backmap_targets_are_the_training_latents():
                           y_mean=X.mean(axis=0))
     got = backmap_targets(post)
     np.testing.assert_allclose(got, np.concatenate([X, X[index]]), atol=1e-6)
-    p = make_params(model, PARAMS)
+    p = model_arrays(model, PARAMS)
     np.testing.assert_allclose(np.asarray(p["train_X32"]), X, atol=1e-5)
 
 
 def test_observation_of_descriptor_and_padding():
     d = toy_descriptor(0.3, 0.7)
-    obs, valid = observation_from_descriptor(d)
-    assert valid and int(obs.n) == d.n_surface and obs.keys.dtype == jnp.int32
+    obs = observation_from_descriptor(d)
+    assert usable(d) and int(obs.n) == d.n_surface and obs.keys.dtype == jnp.int32
     keys = np.asarray(obs.keys)
     assert np.all(np.diff(keys.astype(np.int64)) >= 0) and np.all(keys[d.n_surface:] == PAD_KEY)
-    padded, _ = observation_from_descriptor(d, capacity=keys.shape[0] + 100)
+    padded = observation_from_descriptor(d, capacity=keys.shape[0] + 100)
     assert padded.keys.shape == (keys.shape[0] + 100,)
     vm = toy_tracker().filter.model
     psis = jnp.asarray([0.0, 0.4, -2.0])
@@ -181,15 +181,15 @@ def test_observation_of_descriptor_and_padding():
     stacked = stack_observations([obs, padded])
     assert stacked.keys.shape == (2, keys.shape[0] + 100) and stacked.n.shape == (2,)
     # Nobody in the box, or too few voxels: no estimate.
-    empty, valid_empty = observation_from_descriptor(describe(np.zeros((0, 3)), DPARAMS))
-    assert not valid_empty and int(empty.n) == 0
+    nobody = describe(np.zeros((0, 3)), DPARAMS)
+    assert not usable(nobody) and int(observation_from_descriptor(nobody).n) == 0
     few = describe(toy_body(0.0)[: MIN_SURFACE_VOXELS - 1], DPARAMS)
-    assert not observation_from_descriptor(few)[1]
+    assert not usable(few)
 
 
 def test_rotated_is_the_descriptor_turned_back():
     d = toy_descriptor(1.1, 0.5)
-    obs, _ = observation_from_descriptor(d)
+    obs = observation_from_descriptor(d)
     vm = toy_tracker().filter.model
     bins = 2 * np.pi / DPARAMS.na
     whole = np.array([0.0, bins, -3 * bins, 7 * bins])
@@ -201,38 +201,26 @@ def test_rotated_is_the_descriptor_turned_back():
     np.testing.assert_allclose(got, rotate(d, -any_psi), atol=2.5 / d.n_surface)
 
 
-def _reference_d2(train_V, A, B, dims):
-    """Squared distances ``(len(A), len(B))`` between descriptors: exact, or with the cross
-    term in the first ``dims`` principal directions of the training descriptors ``train_V``
-    (found here from the eigenvectors of their scatter matrix, not an SVD)."""
-    if dims is None:
-        return np.sum((A[:, None, :] - B[None, :, :]) ** 2, axis=-1)
-    mean = train_V.mean(axis=0)
-    _, vecs = np.linalg.eigh((train_V - mean).T @ (train_V - mean))
-    basis = vecs[:, ::-1][:, :dims]
-    A, B = A - mean, B - mean
-    return (np.sum(A**2, axis=1)[:, None] + np.sum(B**2, axis=1)[None, :]
-            - 2.0 * (A @ basis) @ (B @ basis).T)
+def _reference_d2(A, B):
+    """Squared distances ``(len(A), len(B))`` between descriptors, from differences."""
+    return np.sum((A[:, None, :] - B[None, :, :]) ** 2, axis=-1)
 
 
-@pytest.mark.parametrize(("term", "back_mapping", "dims"),
-                         [("nearest", "neighbours", None), ("nearest", "neighbours", 8),
-                          ("nearest", "gp", None), ("variance", "gp", None)])
-def test_log_likelihood_is_eq4(term, back_mapping, dims):
+@pytest.mark.parametrize(("term", "back_mapping"),
+                         [("nearest", "neighbours"), ("nearest", "gp"), ("variance", "gp")])
+def test_log_likelihood_is_eq4(term, back_mapping):
     """The weights worked out candidate by candidate with the model's GPs, descriptor.rotate and
     the training descriptors (``e``: the seed's observation variance, or the squared distance to
     the nearest training descriptor; ``x^psi``: the back-mapping GP's mean, or the soft nearest
-    neighbours' weighted mean of the training latent points; ``dims``: the distances' cross
-    term in that many principal directions)."""
+    neighbours' weighted mean of the training latent points)."""
     from dataclasses import replace
 
     tracker = VolumeTracker(toy_model(), replace(PARAMS, heading_term=term, front_back=False,
-                                                 back_mapping=back_mapping, neighbour_dims=dims))
-    assert tracker.filter.model.projected == (dims is not None)
+                                                 back_mapping=back_mapping))
     vm, params = tracker.filter.model, tracker.filter.params
     model = toy_model()
     d = toy_descriptor(2.0, 0.3)
-    obs, _ = observation_from_descriptor(d)
+    obs = observation_from_descriptor(d)
     rng = np.random.default_rng(1)
     X = np.asarray(model.gpdm.latent)
     particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
@@ -242,15 +230,15 @@ def test_log_likelihood_is_eq4(term, back_mapping, dims):
 
     nu, w = float(params["nu"]), float(params["w"])
     train_V = np.asarray(model.backmap.X)
-    psis = np.float32(0.25) + np.asarray(vm.psi_offsets, np.float32)
+    psis = np.float32(0.25) + np.asarray(vm.params.psi_offsets(), np.float32)
     ref = np.full((16, len(psis)), np.nan)
     for j, psi in enumerate(psis):
         V = rotate(d, [-float(psi)])[0].astype(np.float64)
-        d2 = _reference_d2(train_V, V[None], train_V, dims)[0]
+        d2 = _reference_d2(V[None], train_V)[0]
         if back_mapping == "gp":
             x_psi = model.descriptor_to_latent(V[None])[0][0]
         else:  # the toy has no augmentation: row j of the back-mapping is training frame j
-            steps = [_reference_d2(train_V, train_V[i:i + 1], train_V[i + 1:i + 2], dims)[0, 0]
+            steps = [_reference_d2(train_V[i:i + 1], train_V[i + 1:i + 2])[0, 0]
                      for i in range(len(train_V) - 1)]
             step2 = np.median(steps)
             a = -(d2 - d2.min()) / max(PARAMS.neighbour_temperature * d2.min(),
@@ -267,9 +255,9 @@ def test_log_likelihood_is_eq4(term, back_mapping, dims):
     if back_mapping == "neighbours":
         # The neighbours' pose latent of the chosen candidate: the same weights over the
         # training rows' pose latents (the PCA of the training poses).
-        assert vm.neighbour_pose
+        assert vm.params.neighbour_pose
         V = rotate(d, [-float(psis[best])])[0].astype(np.float64)
-        d2 = _reference_d2(train_V, V[None], train_V, dims)[0]
+        d2 = _reference_d2(V[None], train_V)[0]
         a = -(d2 - d2.min()) / max(PARAMS.neighbour_temperature * d2.min(),
                                    PARAMS.neighbour_floor * step2)
         Z = PosePCA.from_state(model.pose_pca).transform(toy_pose(TRAIN_PHASES))
@@ -292,7 +280,7 @@ def test_front_back_likelihood(heading, odds):
     vm, params = tracker.filter.model, tracker.filter.params
     model = toy_model()
     d = toy_descriptor(2.0, 0.3)  # the toy turned by 0.3 rad
-    obs, _ = observation_from_descriptor(d)
+    obs = observation_from_descriptor(d)
     rng = np.random.default_rng(2)
     X = np.asarray(model.gpdm.latent)
     particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
@@ -300,9 +288,9 @@ def test_front_back_likelihood(heading, odds):
            "variance": jnp.float32(0.0), "side": jnp.float32(odds)}
     ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, aux)
 
-    nu, w, p = float(params["nu"]), float(params["w"]), vm.switch_prob
+    nu, w, p = float(params["nu"]), float(params["w"]), vm.params.switch_prob
     train_V = np.asarray(model.backmap.X)
-    offsets = np.asarray(vm.psi_offsets, np.float32)
+    offsets = np.asarray(vm.params.psi_offsets(), np.float32)
     sides = []
     for base in (np.float32(heading), np.float32(heading) + np.float32(np.pi)):
         psis = base + offsets
@@ -333,7 +321,7 @@ def test_reinit_finds_the_heading(psi):
     tracker = toy_tracker()
     vm, params = tracker.filter.model, tracker.filter.params
     phase = 0.7 + psi  # between and across training frames
-    obs, _ = observation_from_descriptor(toy_descriptor(phase, psi))
+    obs = observation_from_descriptor(toy_descriptor(phase, psi))
     particles, aux = vm.reinit(params, obs, tracker.initial_aux(), jax.random.key(3))
     assert particles.shape == (PARAMS.n_particles, 3)
     assert angle_error(aux["heading"], psi) <= 2 * np.pi / PARAMS.n_search + 1e-6
@@ -352,7 +340,7 @@ def test_neighbour_poses_follow_the_rows_frames():
     from types import SimpleNamespace
 
     from gpdm_jax.gp import make_posterior
-    from tracker.tracking import neighbour_poses
+    from tracker.model_arrays import neighbour_poses
 
     rng = np.random.default_rng(0)
     X, Z = rng.normal(size=(10, 2)), rng.normal(size=(10, 3))
@@ -374,12 +362,13 @@ def test_neighbour_pose_blend_in_the_step():
     estimate gets the particles' pose alone."""
     from dataclasses import replace
 
-    from tracker.tracking import _angles, _pose_from_particles
+    from tracker.pose import angles as _angles
+    from tracker.pose import pose_from_particles as _pose_from_particles
 
     tracker = VolumeTracker(toy_model(), replace(PARAMS, back_mapping="neighbours",
                                                  neighbour_pose_weight=0.25))
     args = tracker._pose_args
-    assert args.neighbour_weight == 0.25 and tracker.filter.model.neighbour_pose
+    assert args.neighbour_weight == 0.25 and tracker.filter.model.params.neighbour_pose
     obs, valid = toy_observations([2.0, 2.2], [0.3, 0.3])
     key = jax.random.key(0)
     frame = jax.tree.map(lambda a: a[0], obs)
@@ -401,9 +390,10 @@ def test_rotated_grid_is_the_grid_rotated(n_search):
     the 16 azimuth bins: rotated directly)."""
     from dataclasses import replace
 
-    vm = replace(toy_tracker().filter.model, n_search=n_search)
+    vm = toy_tracker().filter.model
+    vm = replace(vm, params=replace(vm.params, n_search=n_search))
     for phase, psi in ((1.3, 0.7), (4.0, -2.2)):
-        obs, _ = observation_from_descriptor(toy_descriptor(phase, psi))
+        obs = observation_from_descriptor(toy_descriptor(phase, psi))
         direct = np.asarray(vm.rotated(obs, vm.grid()))
         np.testing.assert_array_equal(np.asarray(vm.rotated_grid(obs)), direct)
         # ... and the grid's rotations agree with descriptor.rotate, the reference.

@@ -1,0 +1,396 @@
+"""What a new user hit, through the real command (``python -m tracker.cli``, a new process):
+
+- every option is checked before any work, a bad one is refused with exit code 2 and one line
+  on stderr naming the option and what it must be, and a refused run creates nothing;
+- one output-path policy for every verb: missing parent folders are created, a path that
+  cannot be written (a file in the way, a wrong suffix) is refused before the work;
+- a file that is not a model is refused without inviting unsafe loading;
+- ``train`` counts its budget in evaluations and says when the budget ended the fit.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+BOX = "--box=-0.5,-0.5,0,0.5,0.5,1.2"
+
+
+def volpose(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """The ``volpose`` command in a new process (run with ``python -m tracker.cli``)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
+    return subprocess.run([sys.executable, "-m", "tracker.cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=900)
+
+
+def _tree(root: Path) -> list[str]:
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+
+
+def _last_lines(stderr: str) -> list[str]:
+    """stderr without the progress bars (tqdm redraws lines with carriage returns)."""
+    return [line for line in stderr.replace("\r", "\n").splitlines()
+            if line.strip() and "it/s]" not in line and "frame/s]" not in line
+            and "%|" not in line]
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> dict[str, Path]:
+    """Tiny captures (4 and 8 cameras, no ground truth), a text file and non-model .npz files."""
+    from carve.calibration import Calibration
+    from carve.capture import CaptureWriter
+    from tests.reference.carve_ref import camera_ring, ellipsoid_silhouettes, sphere
+
+    root = tmp_path_factory.mktemp("inputs")
+    paths = {}
+    for n in (4, 8):
+        cams = camera_ring(n, radius=2.5, heights=(1.8, 1.2), target=(0.0, 0.0, 0.6),
+                           focal=160.0, width=160, height=120)
+        paths[f"cap{n}"] = root / f"cap{n}"
+        with CaptureWriter(paths[f"cap{n}"], Calibration(cameras=cams)) as w:
+            for i in (0, 1):
+                w.write_frame(i, ellipsoid_silhouettes(cams, [sphere((0.1 * i, 0, 0.6), 0.25)]))
+    import mocap
+
+    paths["take"] = mocap.shipped("18_15.amc")
+    paths["text"] = root / "notes.txt"
+    paths["text"].write_text("not a model\n")
+    paths["arrays"] = root / "arrays.npz"
+    np.savez(paths["arrays"], x=np.zeros(3), y=np.ones(2))
+    paths["objects"] = root / "objects.npz"
+    np.savez(paths["objects"], header=np.array("{}"),
+             a=np.array([{"run": "code"}], dtype=object))
+    return paths
+
+
+def _in_process(args: list[str], cwd: Path, capsys, monkeypatch) -> tuple[int, str]:
+    """``tracker.cli.main(args)`` in this process: (exit code, stderr)."""
+    from tracker.cli import main
+
+    monkeypatch.chdir(cwd)
+    capsys.readouterr()
+    try:
+        code = main(args)
+    except SystemExit as exc:  # usage errors, as argparse raises them
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+def _refused(inputs, tmp_path, argv, *needles, process=True, capsys=None, monkeypatch=None):
+    """Run ``volpose argv`` (``{name}`` in an argument: a path of ``inputs``, ``{tmp}``: this
+    test's empty folder, ``{file}``: a regular file in it) in a new process (or, with
+    ``process=False``, through :func:`tracker.cli.main` in this one); check the contract of a
+    refusal."""
+    blocker = tmp_path / "file"
+    blocker.write_text("a regular file\n")
+    names = {**{k: str(v) for k, v in inputs.items()}, "tmp": str(tmp_path), "file": str(blocker)}
+    args = [a.format(**names) for a in argv]
+    before = _tree(tmp_path)
+    if process:
+        proc = volpose(*args, cwd=tmp_path)
+        code, stderr = proc.returncode, proc.stderr
+    else:
+        code, stderr = _in_process(args, tmp_path, capsys, monkeypatch)
+    lines = stderr.strip().splitlines()
+    assert code == 2, (args, stderr)
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith(f"volpose {args[0]}: error: "), lines
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    assert "Traceback" not in stderr and "pickle" not in stderr
+    assert _tree(tmp_path) == before, "a refused run created files"
+    return lines[0]
+
+
+CASES = {
+    # carve
+    "carve_voxel_zero": (["carve", "{cap4}", "--out", "{tmp}/v", "--voxel", "0"],
+                         "--voxel: must be an edge in metres in [0.001, 1], got 0"),
+    "carve_voxel_negative": (["carve", "{cap4}", "--out", "{tmp}/v", "--voxel", "-1"],
+                             "--voxel: must be", "got -1"),
+    "carve_voxel_nan": (["carve", "{cap4}", "--out", "{tmp}/v", "--voxel", "nan"],
+                        "--voxel: must be"),
+    "carve_max_missing_negative": (["carve", "{cap4}", "--out", "{tmp}/v", "--max-missing", "-3"],
+                                   "--max-missing: must be a whole number >= 0, got -3"),
+    "carve_max_missing_above_cameras": (
+        ["carve", "{cap8}", "--out", "{tmp}/v", "--max-missing", "9"],
+        "--max-missing: must be at most 7 for the 8 cameras"),
+    "carve_max_missing_all_cameras": (
+        ["carve", "{cap4}", "--out", "{tmp}/v", "--max-missing", "4"],
+        "--max-missing: must be at most 3"),
+    "carve_box_short": (["carve", "{cap4}", "--out", "{tmp}/v", "--box", "1,2,3"],
+                        "--box", "X0,Y0,Z0,X1,Y1,Z1", "--help"),
+    "carve_box_empty": (["carve", "{cap4}", "--out", "{tmp}/v", "--box=0,0,0,0,1,1"],
+                        "--box", "X0 < X1"),
+    "carve_preview_suffix": (["carve", "{cap4}", "--out", "{tmp}/v", "--preview", "{tmp}/p.jpg"],
+                             "--preview", ".png"),
+    "carve_out_is_a_file": (["carve", "{cap4}", "--out", "{file}"], "--out", "not a folder"),
+    "carve_no_capture": (["carve", "{tmp}/nowhere", "--out", "{tmp}/v"],
+                         "CAPTURE", "no such folder", "calibration.json"),
+    "carve_capture_is_a_file": (["carve", "{text}", "--out", "{tmp}/v"],
+                                "CAPTURE", "not a folder"),
+    # describe
+    "describe_bins_zero": (["describe", "{cap4}", "--out", "{tmp}/d.npz", "--bins", "0,16,2"],
+                           "--bins: NZ (height bins) must be >= 1, got 0"),
+    "describe_bins_radius_zero": (["describe", "{cap4}", "--out", "{tmp}/d.npz", "--bins",
+                                   "5,16,0"], "--bins: NR"),
+    "describe_bins_two": (["describe", "{cap4}", "--out", "{tmp}/d.npz", "--bins", "5,16"],
+                          "--bins", "NZ,NA,NR"),
+    "describe_out_suffix": (["describe", "{cap4}", "--out", "{tmp}/d.txt"], "--out", ".npz"),
+    "describe_out_under_a_file": (["describe", "{cap4}", "--out", "{file}/d.npz"],
+                                  "--out", "is a file", "choose another path"),
+    "describe_voxel_big": (["describe", "{cap4}", "--out", "{tmp}/d.npz", "--voxel", "2"],
+                           "--voxel: must be"),
+    "describe_max_missing_above_cameras": (
+        ["describe", "{cap8}", "--out", "{tmp}/d.npz", "--max-missing", "9"],
+        "--max-missing", "8 cameras"),
+    # train
+    "train_latent_dim_zero": (["train", "{cap4}", "--out", "{tmp}/m.npz", "--latent-dim", "0"],
+                              "--latent-dim: must be a whole number >= 1, got 0"),
+    "train_augment_negative": (["train", "{cap4}", "--out", "{tmp}/m.npz", "--augment", "-1"],
+                               "--augment: must be a whole number >= 0, got -1"),
+    "train_augment_stride_zero": (["train", "{cap4}", "--out", "{tmp}/m.npz",
+                                   "--augment-stride", "0"], "--augment-stride: must be"),
+    "train_evaluations_zero": (["train", "{cap4}", "--out", "{tmp}/m.npz", "--evaluations", "0"],
+                               "--evaluations: must be a whole number >= 1, got 0"),
+    "train_iterations_zero": (["train", "{cap4}", "--out", "{tmp}/m.npz", "--iterations", "0"],
+                              "--iterations: must be"),
+    "train_iterations_and_evaluations": (
+        ["train", "{cap4}", "--out", "{tmp}/m.npz", "--iterations", "5", "--evaluations", "5"],
+        "--iterations", "--evaluations only"),
+    "train_optimiser": (["train", "{cap4}", "--out", "{tmp}/m.npz", "--optimiser", "adam"],
+                        "--optimiser: must be one of", "lbfgs"),
+    "train_seed_negative": (["train", "{cap4}", "--out", "{tmp}/m.npz", "--seed", "-1"],
+                            "--seed: must be a whole number >= 0"),
+    "train_bins_zero": (["train", "{cap4}", "--out", "{tmp}/m.npz", "--bins", "5,0,2"],
+                        "--bins: NA (azimuth bins) must be >= 1"),
+    "train_voxel_zero": (["train", "{cap4}", "--out", "{tmp}/m.npz", "--voxel", "0"],
+                         "--voxel: must be"),
+    "train_max_missing_above_cameras": (["train", "{cap4}", "--out", "{tmp}/m.npz",
+                                         "--max-missing", "4"], "--max-missing", "4 cameras"),
+    "train_out_suffix": (["train", "{cap4}", "--out", "{tmp}/m.bvh"], "--out", ".npz"),
+    "train_out_under_a_file": (["train", "{cap4}", "--out", "{file}/m.npz"],
+                               "--out", "is a file"),
+    "train_no_capture": (["train", "{cap4}", "{tmp}/nowhere", "--out", "{tmp}/m.npz"],
+                         "CAPTURE", "nowhere", "no such folder"),
+    "train_unknown_option": (["train", "{cap4}", "--out", "{tmp}/m.npz", "--bogus"],
+                             "unrecognized arguments: --bogus", "volpose train --help"),
+    "train_no_out": (["train", "{cap4}"], "--out", "required"),
+    # track (every option is refused before the model file is read)
+    "track_particles_zero": (["track", "{text}", "{cap4}", "--out", "{tmp}/e.bvh",
+                              "--particles", "0"],
+                             "--particles: must be a whole number >= 1, got 0"),
+    "track_out_suffix": (["track", "{text}", "{cap4}", "--out", "{tmp}/e.txt"],
+                         "--out", ".bvh or .amc"),
+    "track_out_under_a_file": (["track", "{text}", "{cap4}", "--out", "{file}/e.bvh"],
+                               "--out", "is a file"),
+    "track_json_suffix": (["track", "{text}", "{cap4}", "--out", "{tmp}/e.bvh", "--json",
+                           "{tmp}/f.txt"], "--json", ".json"),
+    "track_skeleton_not_asf": (["track", "{text}", "{cap4}", "--out", "{tmp}/e.bvh",
+                                "--skeleton", "{text}"], "--skeleton", ".asf"),
+    "track_seed_negative": (["track", "{text}", "{cap4}", "--out", "{tmp}/e.bvh", "--seed", "-1"],
+                            "--seed", ">= 0"),
+    "track_no_model": (["track", "{tmp}/none.npz", "{cap4}", "--out", "{tmp}/e.bvh"],
+                       "MODEL", "no such file", "volpose train"),
+    "track_model_is_a_folder": (["track", "{cap4}", "{cap4}", "--out", "{tmp}/e.bvh"],
+                                "MODEL", "is a folder", "volpose train"),
+    "track_text_model": (["track", "{text}", "{cap4}", "--out", "{tmp}/e.bvh"],
+                         "notes.txt: not a volpose model file", "train one with `volpose train`"),
+    "track_npz_of_other_arrays": (["track", "{arrays}", "{cap4}", "--out", "{tmp}/e.bvh"],
+                                  "arrays.npz: not a volpose model file",
+                                  "train one with `volpose train`"),
+    "track_npz_of_objects": (["track", "{objects}", "{cap4}", "--out", "{tmp}/e.bvh"],
+                             "objects.npz: not a volpose model file", "Python objects",
+                             "train one with `volpose train`"),
+    # synth
+    "synth_frames_reversed": (["synth", "18_15.amc", "--out", "{tmp}/c", "--frames", "5:2"],
+                              "--frames", "0 <= A < B"),
+    "synth_frames_past_the_end": (["synth", "{take}", "--out", "{tmp}/c", "--frames",
+                                   "0:100000", "--preview", "{tmp}/new/p.png"],
+                                  "--frames 0:100000 is out of range"),
+    "synth_subject": (["synth", "18_15.amc", "--out", "{tmp}/c", "--subject", "giant"],
+                      "--subject", "choose one of", "average"),
+    "synth_clothing": (["synth", "18_15.amc", "--out", "{tmp}/c", "--clothing", "cape"],
+                       "--clothing", "choose one of", "kimono"),
+    "synth_noise": (["synth", "18_15.amc", "--out", "{tmp}/c", "--noise", "loud"],
+                    "--noise", "choose one of", "medium"),
+    "synth_seed_negative": (["synth", "18_15.amc", "--out", "{tmp}/c", "--seed", "-2"],
+                            "--seed", ">= 0"),
+    "synth_preview_suffix": (["synth", "18_15.amc", "--out", "{tmp}/c", "--preview",
+                              "{tmp}/p.gif"], "--preview", ".png"),
+    "synth_out_is_a_file": (["synth", "18_15.amc", "--out", "{file}"], "--out", "not a folder"),
+    "synth_unknown_take": (["synth", "99_99.amc", "--out", "{tmp}/c"],
+                           "99_99.amc: no such motion file", "shipped with volpose",
+                           "18_15.amc", "05_02.amc"),
+    "synth_mocap_wrong_kind": (["synth", "{text}", "--out", "{tmp}/c"], "MOCAP", ".amc or .bvh"),
+    # eval
+    "eval_no_estimate": (["eval", "{tmp}/e.bvh", "{cap4}"], "ESTIMATE", "no such file"),
+    "eval_estimate_suffix": (["eval", "{text}", "{cap4}"], "ESTIMATE", ".bvh or .amc"),
+    "eval_json_suffix": (["eval", "{text}", "{cap4}", "--json", "{tmp}/m.csv"], "--json", ".json"),
+    "eval_plot_is_a_file": (["eval", "{text}", "{cap4}", "--plot", "{file}"],
+                            "--plot", "not a folder"),
+    # demo, bench
+    "demo_out_is_a_file": (["demo", "--out", "{file}"], "--out", "not a folder"),
+    "demo_seed_negative": (["demo", "--seed", "-1"], "--seed", ">= 0"),
+    "bench_out_is_a_file": (["bench", "--quick", "--out", "{file}"], "--out", "not a folder"),
+    "bench_unknown_suite": (["bench", "nosuch", "--quick", "--out", "{tmp}/b"],
+                            "unknown suite 'nosuch'", "accuracy"),
+    "bench_unknown_option": (["bench", "--fast"], "unrecognized arguments: --fast",
+                             "volpose bench --help"),
+}
+
+
+#: The cases a new user hit, run through the command in a new process; the others run
+#: through tracker.cli.main in the test's process (the same code, without a process start).
+IN_A_PROCESS = {
+    "carve_voxel_zero", "carve_voxel_negative", "carve_max_missing_negative",
+    "carve_max_missing_above_cameras", "synth_frames_reversed", "describe_bins_zero",
+    "track_particles_zero", "train_latent_dim_zero", "train_augment_negative",
+    "track_out_under_a_file", "describe_out_under_a_file", "train_out_under_a_file",
+    "track_text_model", "track_npz_of_other_arrays", "track_npz_of_objects",
+    "synth_unknown_take", "synth_frames_past_the_end", "bench_out_is_a_file",
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_bad_option_is_refused_before_any_work(case, inputs, tmp_path, capsys,
+                                               monkeypatch) -> None:
+    argv, *needles = CASES[case]
+    _refused(inputs, tmp_path, argv, *needles, process=case in IN_A_PROCESS, capsys=capsys,
+             monkeypatch=monkeypatch)
+
+
+def test_every_verb_has_a_refusal_case() -> None:
+    from tracker.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "verb")
+    assert {c.split("_")[0] for c in CASES} == set(sub.choices)
+    assert IN_A_PROCESS <= set(CASES)
+
+
+# --- the output-path policy, on runs that work -----------------------------------------------
+
+
+def test_describe_and_carve_create_missing_folders(inputs, tmp_path) -> None:
+    out = tmp_path / "new" / "deeper" / "d.npz"
+    proc = volpose("describe", str(inputs["cap4"]), "--out", str(out), "--voxel", "0.05", BOX,
+                   cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert out.is_file() and "described 2 frames" in proc.stdout
+    vols, png = tmp_path / "a" / "volumes", tmp_path / "b" / "c" / "hull.png"
+    proc = volpose("carve", str(inputs["cap4"]), "--out", str(vols), "--voxel", "0.05", BOX,
+                   "--preview", str(png), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in vols.iterdir()) == ["000000.npz", "000001.npz"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_describe_overwrites_its_output(inputs, tmp_path) -> None:
+    out = tmp_path / "d.npz"
+    for _ in range(2):
+        proc = volpose("describe", str(inputs["cap4"]), "--out", str(out), "--voxel", "0.05",
+                       BOX, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+    assert out.is_file()
+
+
+@pytest.fixture(scope="module")
+def truth_capture(tmp_path_factory) -> Path:
+    """A small simulated capture with ground truth (12 frames of a shipped take)."""
+    import mocap
+    from studio.synth import synthesize
+
+    out = tmp_path_factory.mktemp("truth") / "capture"
+    synthesize(mocap.shipped("18_15.amc"), out, frames=(40, 52), seed=0, progress=False,
+               width=160, height=120)
+    return out
+
+
+@pytest.fixture(scope="module")
+def trained(truth_capture, tmp_path_factory) -> tuple[subprocess.CompletedProcess, Path]:
+    """``volpose train`` into a folder that does not exist yet, on a tiny budget."""
+    root = tmp_path_factory.mktemp("trained")
+    model = root / "models" / "new" / "model.npz"
+    proc = volpose("train", str(truth_capture), "--out", str(model), "--voxel", "0.05",
+                   "--augment", "0", "--evaluations", "12", cwd=root)
+    return proc, model
+
+
+@pytest.mark.slow
+def test_train_creates_missing_folders_and_reports_the_budget(trained) -> None:
+    proc, model = trained
+    assert proc.returncode == 0, proc.stderr
+    assert model.is_file() and f"wrote {model}" in proc.stdout
+    # The fit is reported in evaluations of its budget, and the budget ending it is said.
+    assert "of 12 objective-and-gradient evaluations" in proc.stdout
+    assert "the budget ended the fit before it converged" in proc.stdout
+    warned = [line for line in _last_lines(proc.stderr) if "warning" in line]
+    assert len(warned) == 1 and warned[0].startswith("volpose train: warning: "), proc.stderr
+    assert "--evaluations" in warned[0] and "converg" in warned[0]
+    from gpdm_jax.model import Model
+
+    stage = Model.load(model).metadata["training"]["stages"]["gpdm"]
+    assert stage["converged"] is False and stage["evaluation_budget"] == 12
+    assert stage["evaluations"] == 12
+
+
+@pytest.mark.slow
+def test_iterations_is_a_deprecated_alias(truth_capture, tmp_path) -> None:
+    out = tmp_path / "m.npz"
+    proc = volpose("train", str(truth_capture), "--out", str(out), "--voxel", "0.05",
+                   "--augment", "0", "--iterations", "8", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    notes = [line for line in _last_lines(proc.stderr) if "deprecated" in line]
+    assert len(notes) == 1 and "--iterations" in notes[0] and "--evaluations" in notes[0]
+    assert "of 8 objective-and-gradient evaluations" in proc.stdout
+
+
+@pytest.mark.slow
+def test_track_creates_missing_folders(trained, truth_capture, tmp_path) -> None:
+    _, model = trained
+    out, frames = tmp_path / "est" / "new" / "e.bvh", tmp_path / "json" / "f.json"
+    proc = volpose("track", str(model), str(truth_capture), "--out", str(out), "--json",
+                   str(frames), "--particles", "20", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_text().startswith("HIERARCHY") and frames.is_file()
+    assert "wrote" in proc.stdout and "12 frames" in proc.stdout
+
+
+def test_a_failed_run_removes_the_folders_it_made(tmp_path) -> None:
+    """The work failed after the checks (the take is shorter than the frames asked for): the
+    preview's folder made for the run is gone again."""
+    proc = volpose("synth", "18_15.amc", "--out", str(tmp_path / "c"), "--frames", "0:100000",
+                   "--preview", str(tmp_path / "new" / "deeper" / "p.png"), cwd=tmp_path)
+    assert proc.returncode == 2 and "--frames" in proc.stderr
+    assert _tree(tmp_path) == []
+
+
+# --- shipped takes, --version ----------------------------------------------------------------
+
+
+def test_synth_finds_a_shipped_take_by_name(tmp_path) -> None:
+    proc = volpose("synth", "18_15.amc", "--out", str(tmp_path / "cap"), "--frames", "40:42",
+                   cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    notes = [line for line in _last_lines(proc.stderr) if "shipped" in line]
+    assert len(notes) == 1 and "18_15.amc" in notes[0] and "using the take shipped" in notes[0]
+    assert (tmp_path / "cap" / "calibration.json").is_file()
+
+
+def test_version(tmp_path) -> None:
+    from importlib.metadata import version
+
+    proc = volpose("--version", cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"volpose {version('volpose')}"
+    script = Path(sys.executable).with_name("volpose")
+    if script.is_file():  # the console script installed with the package
+        proc = subprocess.run([str(script), "--version"], capture_output=True, text=True,
+                              cwd=tmp_path)
+        assert proc.returncode == 0 and proc.stdout.strip() == f"volpose {version('volpose')}"

@@ -133,12 +133,14 @@ def run_from_args(args):
 
 
 def _layout(root: Path, *, benchmarks: bool) -> Path:
-    """A tree like a source checkout (``tracker/cli.py``, ``carve/files.py`` and, with
-    ``benchmarks``, ``benchmarks/bench.py``), with stubs for the rest of the package."""
+    """A tree like a source checkout (``tracker/cli.py`` and its checks, ``carve/files.py``
+    and, with ``benchmarks``, ``benchmarks/bench.py``), with stubs for the rest of the
+    package."""
     for pkg in ("tracker", "carve"):
         (root / pkg).mkdir(parents=True)
         (root / pkg / "__init__.py").write_text("")
-    shutil.copy(REPO / "tracker" / "cli.py", root / "tracker" / "cli.py")
+    for name in ("cli.py", "_cli_checks.py"):
+        shutil.copy(REPO / "tracker" / name, root / "tracker" / name)
     shutil.copy(REPO / "carve" / "files.py", root / "carve" / "files.py")
     (root / "tracker" / "runtime.py").write_text("def configure_cpu():\n    pass\n")
     if benchmarks:

@@ -346,8 +346,6 @@ def write_calibration(path: str | os.PathLike, calibration: Calibration) -> None
     path = Path(path)
     if not isinstance(calibration, Calibration):
         raise TypeError(f"expected a Calibration, got {type(calibration).__name__}")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"{path.parent}: folder does not exist; create it first")
     text = json.dumps(calibration_to_dict(calibration), indent=1) + "\n"
     atomic_text(path, text)
 

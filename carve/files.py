@@ -107,9 +107,16 @@ def atomic_text(path: str | os.PathLike, text: str) -> Path:
     return path
 
 
-def atomic_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through :func:`atomic_output`; returns the path."""
+def atomic_bytes(path: str | os.PathLike, data: bytes, *, fsync: bool = False) -> Path:
+    """Write ``data`` to ``path`` through :func:`atomic_output`; returns the path.
+
+    ``fsync``: flush the data to the disk before the rename, so that a crash of the machine
+    cannot leave the new name on an empty file (worth it for a file that took long to make).
+    """
     path = Path(path)
-    with atomic_output(path) as tmp:
-        tmp.write_bytes(data)
+    with atomic_output(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
+        if fsync:
+            fh.flush()
+            os.fsync(fh.fileno())
     return path

@@ -14,7 +14,7 @@ and one 0-d unicode array ``header``: JSON with the format name and version, the
 hyperparameter names of each GP, the caller's metadata (descriptor settings, skeleton text, joint
 set, training info) and a SHA-256 over the header body and every array (name, dtype, shape,
 bytes), so a truncated or tampered file is refused with a ``ValueError`` naming the file. The
-file is written to a temporary sibling and moved into place with ``os.replace``.
+file is written atomically (:func:`carve.files.atomic_bytes`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ import hashlib
 import io
 import json
 import os
-import tempfile
 import time
 import zipfile
 from collections.abc import Sequence
@@ -34,6 +33,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from carve.files import atomic_bytes
 from gpdm_jax.gp import GPPosterior, GPRegression, make_posterior, predict
 from gpdm_jax.gpdm import GPDM, GPDMPosterior
 from gpdm_jax.kernels import KERNEL_PARTS
@@ -133,18 +133,7 @@ class Model:
         header = json.dumps({"body": body_json, "sha256": _digest(body_json, arrays)})
         buf = io.BytesIO()
         np.savez(buf, header=np.array(header), **arrays)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(buf.getvalue())
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return atomic_bytes(path, buf.getvalue(), fsync=True)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Model:

@@ -18,11 +18,8 @@ def format_error(path: str | os.PathLike, where: str, problem: str, fix: str) ->
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` to ``path`` as ASCII with ``\\n`` line ends, atomically
-    (:func:`carve.files.atomic_bytes`); the folder must exist. Returns the path."""
-    path = Path(path)
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"{path}: folder {path.parent} does not exist; create it first")
-    return atomic_bytes(path, text.encode("ascii"))
+    (:func:`carve.files.atomic_bytes`, which creates missing folders). Returns the path."""
+    return atomic_bytes(Path(path), text.encode("ascii"))
 
 
 def read_text(path: str | os.PathLike, what: str) -> str:

@@ -55,8 +55,6 @@ def write_preview(
         )
     if path.suffix.lower() != ".png":
         raise ValueError(f"preview {path}: the preview is a PNG; give a file name ending in .png")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"preview {path}: folder {path.parent} does not exist; create it")
     n = len(names)
     cols = min(columns, n)
     rows = -(-n // cols)

@@ -163,10 +163,6 @@ def _check_preview(preview: str | os.PathLike | None) -> Path | None:
     preview = Path(preview)
     if preview.suffix.lower() != ".png":
         raise ValueError(f"--preview {preview}: the preview is a PNG; give a name ending in .png")
-    if not preview.parent.is_dir():
-        raise FileNotFoundError(
-            f"--preview {preview}: folder {preview.parent} does not exist; create it first"
-        )
     return preview
 
 
@@ -221,7 +217,7 @@ def synthesize(
     ValueError
         Unknown subject, clothing or noise level, frames out of range, a bad mocap file.
     FileNotFoundError
-        A missing motion or skeleton file, or a preview folder that does not exist.
+        A missing motion or skeleton file.
     """
     from tqdm.auto import tqdm
 

@@ -265,8 +265,6 @@ def write_estimate(estimates: PoseEstimates, path: str | os.PathLike, skeleton: 
     """
     path = Path(path)
     suffix = _check_suffix(path)
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"{path}: folder {path.parent} does not exist; create it first")
     if suffix == ".bvh":
         return mocap.write_bvh(estimates_to_motion(estimates, skeleton, fps=fps), path)
     asf = skeleton_path_for(path)

@@ -251,5 +251,6 @@ def test_write_is_atomic(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["calibration.json"]  # no temp left
     write_calibration(path, Calibration((_camera("other"),)))
     assert read_calibration(path).names == ("other",)
-    with pytest.raises(FileNotFoundError, match="folder does not exist"):
-        write_calibration(tmp_path / "missing" / "c.json", Calibration((_camera(),)))
+    # Missing parent folders are created (carve.files' policy).
+    write_calibration(tmp_path / "missing" / "c.json", Calibration((_camera(),)))
+    assert read_calibration(tmp_path / "missing" / "c.json").names == ("cam0",)

@@ -116,4 +116,5 @@ def test_writers_refuse_what_they_cannot_store(tmp_path):
     _raises(mocap.MocapFormatError, mocap.write_amc, bvh, tmp_path / "x.amc",
             must=("xyz.bvh", "Chest", "to_skeleton"))
     assert not (tmp_path / "x.amc").exists()
-    _raises(FileNotFoundError, mocap.write_bvh, bvh, tmp_path / "no" / "x.bvh", must=("no",))
+    # A missing folder is created (carve.files' policy for every writer).
+    assert mocap.write_bvh(bvh, tmp_path / "no" / "x.bvh").is_file()

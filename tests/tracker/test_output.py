@@ -163,10 +163,12 @@ def test_unknown_suffix_names_path_and_suffixes(tmp_path) -> None:
     assert not any(tmp_path.iterdir())
 
 
-def test_missing_folder_is_file_not_found(tmp_path) -> None:
+def test_missing_folders_are_created(tmp_path) -> None:
+    """One policy for every writer (carve.files): missing parent folders are created."""
     truth = _take()
-    with pytest.raises(FileNotFoundError, match="does not exist"):
-        write_estimate(_estimates(truth), tmp_path / "no" / "e.bvh", truth.skeleton, fps=FPS)
+    for name in ("e.bvh", "e.amc"):
+        out = write_estimate(_estimates(truth), tmp_path / "no" / name, truth.skeleton, fps=FPS)
+        assert out.is_file()
 
 
 def test_frames_json_content(tmp_path) -> None:

@@ -367,9 +367,7 @@ def fit_model(
         Noise floors of the back-mapping and latent-to-pose GPs, as fractions of the mean
         variance of their outputs. Consecutive training frames are near-duplicates, so the
         marginal likelihood alone drives the noise to ~0 and the GPs interpolate every frame;
-        on descriptors of *other* performers that over-fits badly (measured on a simulated
-        chicken dance, train subject 18 / test subject 19: pose error at the true heading
-        17.6 deg with the free noise, 10.5 deg with these floors, 15.2 deg for the mean pose).
+        on descriptors of *other* performers that over-fits badly (docs/results.md).
     backmap_extra : (V_extra (m, D), index (m,) int) or None
         More inputs of the back-mapping GP only (augmentation, :mod:`studio.augment`): row
         ``i`` is a descriptor of training frame ``index[i]`` (a row of the concatenated

@@ -244,6 +244,16 @@ CASES = {
                             "unknown suite 'nosuch'", "accuracy"),
     "bench_unknown_option": (["bench", "--fast"], "unrecognized arguments: --fast",
                              "volpose bench --help"),
+    # calib
+    "calib_unknown_format": (["calib", "convert", "{text}", "{tmp}/c.json"],
+                             "unknown calibration format"),
+    "calib_out_qca": (["calib", "convert", "{cap4}/calibration.json", "{tmp}/c.qca"],
+                      "does not write Qualisys QCA"),
+    "calib_out_under_a_file": (["calib", "convert", "{cap4}/calibration.json",
+                                "{file}/c.toml"], "OUT", "is a file"),
+    "calib_fps_zero": (["calib", "convert", "{cap4}/calibration.json", "{tmp}/c.toml",
+                        "--fps", "0"], "--fps: must be a positive frame rate"),
+    "calib_no_action": (["calib"], "ACTION"),
 }
 
 
@@ -256,6 +266,7 @@ IN_A_PROCESS = {
     "track_out_under_a_file", "describe_out_under_a_file", "train_out_under_a_file",
     "track_text_model", "track_npz_of_other_arrays", "track_npz_of_objects",
     "synth_unknown_take", "synth_frames_past_the_end", "bench_out_is_a_file",
+    "calib_unknown_format",
 }
 
 

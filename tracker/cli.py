@@ -262,6 +262,57 @@ def _run_describe(args) -> int:
     return EXIT_OK
 
 
+# --- calib ---------------------------------------------------------------------------------
+
+
+def _add_calib(sub) -> None:
+    p = sub.add_parser("calib", help="camera calibrations: convert between the studio formats")
+    actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    c = actions.add_parser(
+        "convert", help="read a calibration and write it in another format (chosen by the name)",
+        description="Formats, by file name (carve.calibration_formats): calibration.json "
+        "(volpose); *.toml (Pose2Sim, anipose); intri.yml + extri.yml (OpenCV FileStorage, "
+        "EasyMocap); *.qca, *.qca.txt, *.xml (Qualisys QTM, read only).")
+    c.add_argument("source", type=Path, help="the calibration to read (a file, or the folder of "
+                   "intri.yml / extri.yml)")
+    c.add_argument("out", type=Path, help="the calibration to write: calibration.json, *.toml "
+                   "or .../intri.yml")
+    c.add_argument("--fps", type=float, default=None,
+                   help="frame rate to record (default: the source's, else 30)")
+    c.set_defaults(run=_run_calib_convert)
+
+
+def _run_calib_convert(args) -> int:
+    import math
+
+    from carve.calibration_formats import (
+        CALIBRATION_FORMATS,
+        calibration_format,
+        read_any_calibration,
+        write_any_calibration,
+    )
+
+    if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
+        raise ValueError(f"--fps: must be a positive frame rate, got {args.fps:g}")
+    source_kind = _option("SOURCE", calibration_format, args.source)
+    out_kind = _option("OUT", calibration_format, args.out)
+    if out_kind == "qca":
+        raise ValueError(f"OUT {args.out}: volpose does not write Qualisys QCA; write "
+                         "calibration.json, a .toml or .../intri.yml")
+    if out_kind == "opencv" and args.out.stem.lower() not in ("intri", "extri"):
+        raise ValueError(f"OUT {args.out}: an OpenCV (EasyMocap) calibration is two files; give "
+                         ".../intri.yml (extri.yml is written beside it)")
+    _output(args.out, "OUT")
+    if not args.source.exists():
+        raise FileNotFoundError(f"SOURCE {args.source}: no such calibration; check the path")
+    calibration = read_any_calibration(args.source, fps=args.fps)
+    with _output_folders(args.out):
+        written = write_any_calibration(args.out, calibration)
+    print(f"{calibration.n_views} cameras ({', '.join(calibration.names)}) from {args.source} "
+          f"({CALIBRATION_FORMATS[source_kind]}) -> {written}")
+    return EXIT_OK
+
+
 # --- train ---------------------------------------------------------------------------------
 
 
@@ -470,8 +521,8 @@ def _run_bench(args) -> int:
 
 # --- the command ---------------------------------------------------------------------------
 
-_VERBS: tuple[Callable, ...] = (_add_synth, _add_eval, _add_carve, _add_describe, _add_train,
-                                _add_track, _add_demo, _add_bench)
+_VERBS: tuple[Callable, ...] = (_add_synth, _add_calib, _add_eval, _add_carve, _add_describe,
+                                _add_train, _add_track, _add_demo, _add_bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -372,6 +373,27 @@ def test_track_creates_missing_folders(trained, truth_capture, tmp_path) -> None
     assert proc.returncode == 0, proc.stderr
     assert out.read_text().startswith("HIERARCHY") and frames.is_file()
     assert "wrote" in proc.stdout and "12 frames" in proc.stdout
+    doc = json.loads(frames.read_text())  # --json holds the angles and the joint positions
+    assert len(doc["frames"][0]["angles_deg"]) == 40
+    assert len(doc["frames"][0]["joint_positions"]) == len(doc["joint_names"])
+
+
+def test_track_writes_joint_positions_as_trc(trained, truth_capture, tmp_path) -> None:
+    """``--out x.trc``: the estimate's joint positions (mm, world frame), the same as the
+    JSON's, standing in the capture's volume."""
+    from mocap.trc import read_trc
+
+    _, model = trained
+    out, frames = tmp_path / "e.trc", tmp_path / "f.json"
+    proc = volpose("track", str(model), str(truth_capture), "--out", str(out), "--json",
+                   str(frames), "--particles", "20", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    names, positions, _ = read_trc(out)
+    doc = json.loads(frames.read_text())
+    assert names == doc["joint_names"] and positions.shape == (12, len(names), 3)
+    np.testing.assert_allclose(positions, [f["joint_positions"] for f in doc["frames"]],
+                               atol=1e-6)  # TRC: a millionth of a millimetre
+    assert 0.5 < np.nanmax(positions[..., 2]) < 2.5  # z up, metres: a standing person
 
 
 def test_a_failed_run_removes_the_folders_it_made(tmp_path) -> None:

@@ -384,10 +384,14 @@ def _add_track(sub) -> None:
     p = sub.add_parser("track", help="estimate joint angles for every frame of a capture")
     p.add_argument("model", type=Path, help="model file from `volpose train`")
     p.add_argument("capture", type=Path, help="capture folder")
-    p.add_argument("--out", type=Path, required=True, help="estimate to write (.bvh or .amc)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="estimate to write: joint angles (.bvh, .amc) or joint positions in "
+                   "mm, world frame (.trc for OpenSim/Pose2Sim, .c3d)")
     p.add_argument("--skeleton", type=Path, default=None,
                    help="apply the angles to this ASF skeleton (default: the training subject's)")
-    p.add_argument("--json", type=Path, default=None, help="per-frame details (JSON)")
+    p.add_argument("--json", type=Path, default=None,
+                   help="per-frame details (JSON): heading, root, confidence, joint angles and "
+                   "joint positions")
     p.add_argument("--particles", type=int, default=None,
                    help="particles of the tracker, >= 1 (default: TrackingParams' default, 120)")
     p.add_argument("--seed", type=_natural, default=0, help="seed of the particle filter")
@@ -398,14 +402,23 @@ def _run_track(args) -> int:
     import mocap
     from gpdm_jax.model import Model
     from tracker.live import track_capture
-    from tracker.output import MOTION_SUFFIXES, write_estimate, write_frames_json
+    from tracker.output import (
+        ESTIMATE_SUFFIXES,
+        joint_positions,
+        write_estimate,
+        write_frames_json,
+    )
     from tracker.params import TrackingParams
     from tracker.tracking import VolumeTracker
     from tracker.training import skeleton_of
 
     params = _settings(TrackingParams, {"n_particles": "--particles"},
                        n_particles=args.particles)
-    _output(args.out, "--out", suffixes=MOTION_SUFFIXES)
+    _output(args.out, "--out", suffixes=ESTIMATE_SUFFIXES)
+    if args.out.suffix.lower() == ".c3d":
+        from mocap.trc import require_c3d
+
+        _option("--out", lambda _: require_c3d(), args.out)  # the optional extra, before work
     _output(args.json, "--json", suffixes=(".json",))
     _input_file(args.model, "MODEL", fix="train one with `volpose train`")
     _input_file(args.skeleton, "--skeleton", suffixes=(".asf",),
@@ -416,10 +429,11 @@ def _run_track(args) -> int:
     with _output_folders(args.out, args.json):
         result = track_capture(VolumeTracker(model, params), capture, seed=args.seed,
                                progress=True)
-        write_estimate(result.estimates, args.out, skeleton,
-                       fps=float(model.metadata.get("fps", 30.0)))
+        fps = float(model.metadata.get("fps", 30.0))
+        write_estimate(result.estimates, args.out, skeleton, fps=fps)
         if args.json is not None:
-            write_frames_json(result.estimates, args.json, extra={"timings": result.timings})
+            write_frames_json(result.estimates, args.json, extra={"timings": result.timings},
+                              joints=joint_positions(result.estimates, skeleton, fps=fps))
     t = result.timings
     print(f"wrote {args.out}: {result.estimates.n_frames} frames, "
           f"{result.estimates.n_estimated} with an estimate")

@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,7 +46,10 @@ from mocap import Motion, Skeleton
 __all__ = [
     "PoseEstimates",
     "MOTION_SUFFIXES",
+    "POSITION_SUFFIXES",
+    "ESTIMATE_SUFFIXES",
     "estimates_to_motion",
+    "joint_positions",
     "skeleton_path_for",
     "write_estimate",
     "frames_record",
@@ -55,8 +58,12 @@ __all__ = [
     "atomic_text",
 ]
 
-#: Suffixes :func:`write_estimate` can write.
+#: Joint-angle formats :func:`write_estimate` writes (and ``volpose eval`` reads).
 MOTION_SUFFIXES: tuple[str, ...] = (".bvh", ".amc")
+#: Joint-position formats :func:`write_estimate` writes (mocap.trc: millimetres, world frame).
+POSITION_SUFFIXES: tuple[str, ...] = (".trc", ".c3d")
+#: Every suffix :func:`write_estimate` writes.
+ESTIMATE_SUFFIXES: tuple[str, ...] = MOTION_SUFFIXES + POSITION_SUFFIXES
 
 _N_POSE = len(mocap.POSE_CHANNELS)
 
@@ -230,15 +237,34 @@ def skeleton_path_for(amc: str | os.PathLike) -> Path:
 
 def _check_suffix(path: Path) -> str:
     suffix = path.suffix.lower()
-    if suffix not in MOTION_SUFFIXES:
+    if suffix not in ESTIMATE_SUFFIXES:
         raise ValueError(f"{path}: cannot write motion as {suffix or '(no suffix)'!r}; use one "
-                         f"of {', '.join(MOTION_SUFFIXES)}")
+                         f"of {', '.join(ESTIMATE_SUFFIXES)}")
     return suffix
+
+
+def joint_positions(estimates: PoseEstimates, skeleton: Skeleton, *, fps: float
+                    ) -> tuple[list[str], np.ndarray]:
+    """The joints' world positions of the estimates: forward kinematics of
+    :func:`estimates_to_motion` on ``skeleton``.
+
+    Returns
+    -------
+    names : list of str
+        The skeleton's joints (the root first).
+    positions : (n_frames, n_joints, 3) float64
+        Metres, z up, in the capture's world frame; a frame without an estimate repeats the
+        last estimate (as the motion file does).
+    """
+    kin = mocap.forward_kinematics(estimates_to_motion(estimates, skeleton, fps=fps))
+    return list(kin.names), np.asarray(kin.positions, np.float64)
 
 
 def write_estimate(estimates: PoseEstimates, path: str | os.PathLike, skeleton: Skeleton, *,
                    fps: float) -> Path:
-    """Write the estimates as ``.bvh`` or ``.amc`` (chosen by the suffix), atomically.
+    """Write the estimates, atomically, in the format of the suffix: joint angles as ``.bvh``
+    or ``.amc``, or joint positions (:func:`joint_positions`) as ``.trc`` or ``.c3d``
+    (millimetres, world frame, z up; :mod:`mocap.trc`).
 
     An ``.amc`` also gets its skeleton written beside it (:func:`skeleton_path_for`), and the
     AMC's ``#!OML:ASF`` header names that file.
@@ -247,7 +273,7 @@ def write_estimate(estimates: PoseEstimates, path: str | os.PathLike, skeleton: 
     ----------
     estimates : PoseEstimates
     path : path-like
-        ``*.bvh`` or ``*.amc``.
+        ``*.bvh``, ``*.amc``, ``*.trc`` or ``*.c3d``.
     skeleton : mocap.Skeleton
         ASF skeleton the angles are applied to (see :func:`estimates_to_motion`).
     fps : float
@@ -265,6 +291,12 @@ def write_estimate(estimates: PoseEstimates, path: str | os.PathLike, skeleton: 
     """
     path = Path(path)
     suffix = _check_suffix(path)
+    if suffix in POSITION_SUFFIXES:
+        from mocap.trc import write_c3d, write_trc
+
+        names, positions = joint_positions(estimates, skeleton, fps=fps)
+        write = write_trc if suffix == ".trc" else write_c3d
+        return write(path, names, positions, fps=fps)
     if suffix == ".bvh":
         return mocap.write_bvh(estimates_to_motion(estimates, skeleton, fps=fps), path)
     asf = skeleton_path_for(path)
@@ -292,8 +324,8 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def frames_record(estimates: PoseEstimates, *, extra: Mapping[str, Any] | None = None
-                  ) -> dict[str, Any]:
+def frames_record(estimates: PoseEstimates, *, extra: Mapping[str, Any] | None = None,
+                  joints: tuple[Sequence[str], np.ndarray] | None = None) -> dict[str, Any]:
     """The document :func:`write_frames_json` writes, as a dict.
 
     Parameters
@@ -301,20 +333,27 @@ def frames_record(estimates: PoseEstimates, *, extra: Mapping[str, Any] | None =
     estimates : PoseEstimates
     extra : mapping, optional
         Top-level entries added to the document (e.g. ``fps``, the model path, stage timings).
+    joints : (names, (n_frames, n_joints, 3) positions in metres), optional
+        Joint positions to report per frame (:func:`joint_positions`).
 
     Returns
     -------
     dict
-        ``{"n_frames", "n_estimated", "frames_without_estimate", **extra, "frames": [...]}`` with
-        one entry per frame: ``frame``, ``has_estimate``, ``heading_deg``, ``root_position``
-        (metres), ``confidence``, ``latent`` and one key per ``estimates.extras``. Non-finite
-        numbers are written as null.
+        ``{"n_frames", "n_estimated", "frames_without_estimate", "angle_channels", **extra,
+        "frames": [...]}`` with one entry per frame: ``frame``, ``has_estimate``,
+        ``heading_deg``, ``root_position`` (metres), ``confidence``, ``latent``, ``angles_deg``
+        (the ``angle_channels``, ``mocap.POSE_CHANNELS``), with ``joints`` also
+        ``joint_positions`` (metres, the top-level ``joint_names`` order), and one key per
+        ``estimates.extras``. Non-finite numbers are written as null.
     """
     doc: dict[str, Any] = {
         "n_frames": estimates.n_frames,
         "n_estimated": estimates.n_estimated,
         "frames_without_estimate": np.flatnonzero(~estimates.has_estimate).tolist(),
+        "angle_channels": list(mocap.POSE_CHANNELS),
     }
+    if joints is not None:
+        doc["joint_names"] = [str(n) for n in joints[0]]
     reserved = set(doc) | {"frames"}
     clash = reserved & set(extra or {})
     if clash:
@@ -328,7 +367,14 @@ def frames_record(estimates: PoseEstimates, *, extra: Mapping[str, Any] | None =
         "root_position": lambda i: estimates.root_position[i],
         "confidence": lambda i: estimates.confidence[i],
         "latent": lambda i: estimates.latent[i],
+        "angles_deg": lambda i: np.rad2deg(estimates.angles[i]),
     }
+    if joints is not None:
+        positions = np.asarray(joints[1], np.float64)
+        if positions.shape != (estimates.n_frames, len(joints[0]), 3):
+            raise ValueError(f"write_frames_json: joints must be (names, ({estimates.n_frames}, "
+                             f"{len(joints[0])}, 3) positions), got {positions.shape}")
+        columns["joint_positions"] = lambda i: positions[i]
     for key, arr in estimates.extras.items():
         if key in columns:
             raise ValueError(f"write_frames_json: extras key {key!r} clashes with a standard "
@@ -340,7 +386,8 @@ def frames_record(estimates: PoseEstimates, *, extra: Mapping[str, Any] | None =
 
 
 def write_frames_json(estimates: PoseEstimates, path: str | os.PathLike, *,
-                      extra: Mapping[str, Any] | None = None) -> Path:
+                      extra: Mapping[str, Any] | None = None,
+                      joints: tuple[Sequence[str], np.ndarray] | None = None) -> Path:
     """Write the per-frame record (:func:`frames_record`) as JSON, atomically.
 
     Parameters
@@ -349,11 +396,14 @@ def write_frames_json(estimates: PoseEstimates, path: str | os.PathLike, *,
     path : path-like
     extra : mapping, optional
         Top-level entries (JSON-serialisable; arrays become lists).
+    joints : (names, positions), optional
+        Joint positions per frame (:func:`frames_record`).
 
     Returns
     -------
     Path
     """
-    text = json.dumps(frames_record(estimates, extra=extra), indent=1, allow_nan=False)
+    text = json.dumps(frames_record(estimates, extra=extra, joints=joints), indent=1,
+                      allow_nan=False)
     return atomic_text(path, text + "\n")
 

@@ -196,7 +196,7 @@ def test_frames_json_content(tmp_path) -> None:
     assert frames[2]["latent"] == [None, None]  # NaN is not JSON: null
     assert frames[2]["flag"] == "empty hull" and frames[3]["ess"] == 30
     assert set(frames[0]) == {"frame", "has_estimate", "heading_deg", "root_position",
-                              "confidence", "latent", "flag", "ess"}
+                              "confidence", "latent", "angles_deg", "flag", "ess"}
 
 
 def test_frames_json_rejects_clashing_keys() -> None:
@@ -215,3 +215,29 @@ def test_atomic_output_keeps_old_file_on_error(tmp_path) -> None:
         raise RuntimeError("boom")
     assert target.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["out.json"]
+
+
+def test_positions_as_trc_and_c3d_are_the_forward_kinematics(tmp_path) -> None:
+    """``.trc`` / ``.c3d``: the joints' world positions of the estimate (forward kinematics of
+    the motion the ``.bvh`` would hold), in millimetres; the JSON adds angles and positions."""
+    from mocap.trc import read_c3d, read_trc
+    from tracker.output import frames_record, joint_positions
+
+    truth = _take()
+    est = _estimates(truth)
+    kin = mocap.forward_kinematics(estimates_to_motion(est, truth.skeleton, fps=FPS))
+    names, positions = joint_positions(est, truth.skeleton, fps=FPS)
+    assert names == list(kin.names) and positions.shape == (N_FRAMES, len(names), 3)
+    np.testing.assert_array_equal(positions, kin.positions)
+    write_estimate(est, tmp_path / "e.trc", truth.skeleton, fps=FPS)
+    got_names, got, fps = read_trc(tmp_path / "e.trc")
+    assert got_names == names and fps == FPS
+    np.testing.assert_allclose(got, positions, atol=1e-9)
+    pytest.importorskip("c3d")
+    write_estimate(est, tmp_path / "e.c3d", truth.skeleton, fps=FPS)
+    np.testing.assert_allclose(read_c3d(tmp_path / "e.c3d")[1], positions, atol=1e-6)
+    doc = frames_record(est, joints=(names, positions))
+    assert doc["joint_names"] == names and len(doc["angle_channels"]) == 40
+    frame = doc["frames"][2]
+    np.testing.assert_allclose(frame["joint_positions"], positions[2])
+    np.testing.assert_allclose(frame["angles_deg"], np.rad2deg(est.angles[2]))

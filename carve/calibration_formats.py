@@ -140,15 +140,43 @@ def _camera(source: Path, name: str, K, dist, R, t, size) -> Camera:
 
 
 def _rodrigues(vector: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.Rodrigues(np.asarray(vector, np.float64).reshape(3, 1))[0]
+    """Rotation vector (axis times angle, radians) -> rotation matrix (Rodrigues' formula)."""
+    r = np.asarray(vector, np.float64).reshape(3)
+    theta = float(np.linalg.norm(r))
+    k = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    if theta < 1e-12:
+        return np.eye(3) + k
+    k /= theta
+    return np.eye(3) + math.sin(theta) * k + (1.0 - math.cos(theta)) * (k @ k)
 
 
 def _rodrigues_vector(R: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.Rodrigues(np.asarray(R, np.float64))[0].ravel()
+    """Rotation matrix -> rotation vector, through the unit quaternion (Shepperd's choice of
+    the largest component), accurate to rounding at every angle, half a turn included (where
+    the textbook ``acos((trace - 1) / 2)`` loses half the digits)."""
+    m = np.asarray(R, np.float64)
+    t = np.trace(m)
+    i = int(np.argmax([t, m[0, 0], m[1, 1], m[2, 2]]))
+    if i == 0:
+        w = math.sqrt(1.0 + t) / 2.0
+        q = np.array([w, (m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w),
+                      (m[1, 0] - m[0, 1]) / (4 * w)])
+    else:
+        a = i - 1
+        b, c = (a + 1) % 3, (a + 2) % 3
+        s = math.sqrt(max(1.0 + m[a, a] - m[b, b] - m[c, c], 0.0)) * 2.0
+        q = np.zeros(4)
+        q[0] = (m[c, b] - m[b, c]) / s
+        q[1 + a] = s / 4.0
+        q[1 + b] = (m[a, b] + m[b, a]) / s
+        q[1 + c] = (m[a, c] + m[c, a]) / s
+    if q[0] < 0:
+        q = -q
+    v = q[1:]
+    sin_half = float(np.linalg.norm(v))
+    if sin_half < 1e-300:
+        return np.zeros(3)
+    return v * (2.0 * math.atan2(sin_half, q[0]) / sin_half)
 
 
 def read_toml_calibration(path: str | os.PathLike, *, fps: float = 30.0) -> Calibration:

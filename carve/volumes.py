@@ -63,6 +63,8 @@ def carve_capture(
     max_missing: int = 0,
     preview: str | os.PathLike | None = None,
     preview_colours: Callable[[VoxelGrid], tuple[np.ndarray, str]] | None = None,
+    mesh: str | os.PathLike | None = None,
+    mesh_format: str = "ply",
     batch: int = 8,
     progress: bool = True,
 ) -> dict:
@@ -80,6 +82,9 @@ def carve_capture(
     preview_colours : callable, optional
         ``grid -> (colours (n_surface, 3), legend)`` for the preview (e.g.
         :func:`descriptor.cylindrical.bin_colours`); default: coloured by height.
+    mesh : path-like, optional
+        Also write each hull as a mesh, ``mesh/<frame>.<mesh_format>`` (:mod:`carve.mesh`).
+    mesh_format : {"ply", "glb", "obj", "stl"}
     batch : int
         Frames per jitted call.
     progress : bool
@@ -102,6 +107,10 @@ def carve_capture(
         raise ValueError(f"batch must be >= 1, got {batch}")
     if preview is not None and Path(preview).suffix.lower() != ".png":
         raise ValueError(f"{preview}: the preview must be a .png file")
+    from carve.mesh import MESH_FORMATS, write_mesh
+
+    if mesh_format not in MESH_FORMATS:
+        raise ValueError(f"mesh format {mesh_format!r} is not one of {', '.join(MESH_FORMATS)}")
     tables = build_tables(capture.cameras, box=box, voxel=voxel)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -113,6 +122,8 @@ def carve_capture(
         for i, grid in zip(indices, carve_batch(np.stack(frames), tables,
                                                  max_missing=max_missing), strict=False):
             write_volume(volume_path(out, i), grid)
+            if mesh is not None:
+                write_mesh(grid, volume_path(mesh, i).with_suffix(f".{mesh_format}"))
             occupied.append(grid.n_occupied)
             if shown is None and not grid.is_empty:
                 shown = grid

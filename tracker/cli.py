@@ -209,6 +209,11 @@ def _add_carve(sub) -> None:
     _add_carving_options(p)
     p.add_argument("--preview", type=Path, default=None,
                    help="also draw the first non-empty hull into this PNG")
+    p.add_argument("--mesh", type=Path, default=None, metavar="FOLDER",
+                   help="also write each hull as a mesh, FOLDER/<frame>.ply (the boundary of its "
+                   "voxels, world metres)")
+    p.add_argument("--mesh-format", choices=("ply", "glb", "obj", "stl"), default="ply",
+                   help="format of the --mesh files (default ply)")
     p.set_defaults(run=_run_carve)
 
 
@@ -219,11 +224,13 @@ def _run_carve(args) -> int:
     carving = _carving(args)
     _output(args.out, "--out", folder=True)
     _output(args.preview, "--preview", suffixes=(".png",))
+    _output(args.mesh, "--mesh", folder=True)
     capture = _open_capture(args.capture, carving)
     with _output_folders(args.preview):
         summary = carve_capture(capture, args.out, voxel=carving.voxel, box=args.box,
                                 max_missing=carving.max_missing, preview=args.preview,
-                                preview_colours=bin_colours, progress=True)
+                                preview_colours=bin_colours, mesh=args.mesh,
+                                mesh_format=args.mesh_format, progress=True)
     occ = summary["occupied"]
     print(f"carved {summary['n_frames']} frames into {args.out} "
           f"({summary['shape'][0]}x{summary['shape'][1]}x{summary['shape'][2]} voxels, box "

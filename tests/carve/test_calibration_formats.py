@@ -22,7 +22,7 @@ from carve.calibration_formats import (
     write_opencv_calibration,
     write_toml_calibration,
 )
-from carve.cameras import look_at, project
+from carve.cameras import Camera, look_at, project
 from tests.strategies import cameras
 
 RIG = "realvideo/pose2sim_balancing"
@@ -111,6 +111,27 @@ def test_toml_and_yaml_round_trip_any_camera(tmp_path_factory, cam, digits):
     _assert_same(calib, read_toml_calibration(tmp / "c.toml"))
     write_opencv_calibration(tmp / "intri.yml", calib)
     _assert_same(calib, read_opencv_calibration(tmp))
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1.0, np.pi - 1e-7, np.pi])
+def test_rotation_vectors_hold_every_angle(tmp_path, angle):
+    """TOML stores rotation vectors: a half turn (a camera upside down, or looking straight
+    down) must come back to rounding, where the textbook acos of the trace loses half the
+    digits (hypothesis found one in CI)."""
+    from carve.calibration_formats import _rodrigues, _rodrigues_vector
+
+    for axis in (np.array([1.0, -1.0, 0.0]), np.array([0.3, 0.4, -0.866]), np.eye(3)[2]):
+        axis = axis / np.linalg.norm(axis)
+        R = _rodrigues(axis * angle)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-15)
+        np.testing.assert_allclose(_rodrigues(_rodrigues_vector(R)), R, atol=1e-14)
+    # A camera looking straight down, turned about its optical axis by `angle`.
+    down = np.diag([1.0, -1.0, -1.0])  # x_cam = x, y_cam = -y, z_cam = -z (looks along -z)
+    calib = Calibration((Camera(name="down", K=np.diag([500.0, 500.0, 1.0]),
+                                R=_rodrigues([0.0, 0.0, angle]) @ down, t=[0.0, 0.0, 3.0],
+                                width=640, height=480),))
+    write_toml_calibration(tmp_path / "c.toml", calib)
+    _assert_same(calib, read_toml_calibration(tmp_path / "c.toml"))
 
 
 def test_format_by_name(tmp_path):

@@ -46,6 +46,25 @@ def test_carve_writes_every_frame(capture, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_carve_writes_meshes(capture, tmp_path):
+    """``--mesh FOLDER``: each frame's hull as a mesh enclosing exactly its voxels."""
+    import trimesh
+
+    from carve.volumes import read_volume
+    from tracker.cli import main
+
+    root, _, _ = capture
+    out, meshes = tmp_path / "volumes", tmp_path / "new" / "meshes"
+    assert main(["carve", str(root), "--out", str(out), "--voxel", "0.05", f"--box={BOX}",
+                 "--mesh", str(meshes), "--mesh-format", "glb"]) == 0
+    assert sorted(p.name for p in meshes.iterdir()) == ["000000.glb", "000001.glb",
+                                                       "000002.glb"]
+    grid = read_volume(out / "000000.npz")
+    mesh = trimesh.load(meshes / "000000.glb", force="mesh")
+    # GLB vertices are float32: the volume to 1e-4 (tests/carve/test_mesh.py).
+    assert mesh.volume == pytest.approx(grid.n_occupied * 0.05**3, rel=1e-4)
+
+
 def test_describe_writes_the_sequence(capture, tmp_path):
     from descriptor.sequence import read_descriptors
     from tracker.cli import main

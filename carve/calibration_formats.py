@@ -28,8 +28,10 @@ Errors are one-line ``ValueError`` naming the file, the camera and the fix.
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import re
 import tomllib
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -226,11 +228,11 @@ def write_toml_calibration(path: str | os.PathLike, calibration: Calibration) ->
         K = np.asarray(cam.K)
         dist = np.asarray(cam.dist)
         dist = dist[:4] if dist[4] == 0.0 else dist  # Pose2Sim writes k1, k2, p1, p2
-        key = cam.name if cam.name.replace("_", "").replace("-", "").isalnum() else \
-            f'"{cam.name}"'
+        quoted = json.dumps(cam.name)  # a TOML basic string: JSON's escapes
+        key = cam.name if re.fullmatch(r"[A-Za-z0-9_-]+", cam.name) else quoted
         lines += [
             f"[{key}]",
-            f'name = "{cam.name}"',
+            f"name = {quoted}",
             f"size = {_toml_list([cam.width, cam.height])}",
             "matrix = [ " + ", ".join(_toml_list(row) for row in K) + "]",
             f"distortions = {_toml_list(dist)}",
@@ -341,6 +343,10 @@ def write_opencv_calibration(path: str | os.PathLike, calibration: Calibration) 
     else:
         folder = p
     names = [cam.name for cam in calibration.cameras]
+    bad = [n for n in names if not re.fullmatch(r"[A-Za-z0-9_-]+", n)]
+    if bad:
+        raise ValueError(f"{p}: camera name(s) {bad} cannot be OpenCV FileStorage keys (K_<name>: "
+                         "letters, digits, '_' and '-' only); rename the cameras first")
     out = folder / "intri.yml"
     with atomic_output(out) as tmp_i, atomic_output(folder / "extri.yml") as tmp_e:
         intri = cv2.FileStorage(str(tmp_i), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)

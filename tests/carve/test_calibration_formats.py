@@ -102,15 +102,20 @@ def test_round_trips(tmp_path):
 
 
 @settings(max_examples=25, deadline=None)
-@given(cam=cameras(), digits=st.sampled_from(["01", "cam_7", "left-2"]))
+@given(cam=cameras(), digits=st.sampled_from(["01", "cam_7", "left-2", "cam.1", 'cam "A"']))
 def test_toml_and_yaml_round_trip_any_camera(tmp_path_factory, cam, digits):
     tmp = tmp_path_factory.mktemp("rt")
     calib = Calibration((type(cam)(name=digits, K=cam.K, R=cam.R, t=cam.t, width=cam.width,
                                    height=cam.height, dist=cam.dist),))
     write_toml_calibration(tmp / "c.toml", calib)
     _assert_same(calib, read_toml_calibration(tmp / "c.toml"))
-    write_opencv_calibration(tmp / "intri.yml", calib)
-    _assert_same(calib, read_opencv_calibration(tmp))
+    if digits.replace("_", "").replace("-", "").isalnum():
+        write_opencv_calibration(tmp / "intri.yml", calib)
+        _assert_same(calib, read_opencv_calibration(tmp))
+    else:  # OpenCV keys are K_<name>: letters, digits, '_' and '-'
+        with pytest.raises(ValueError, match="cannot be OpenCV FileStorage keys"):
+            write_opencv_calibration(tmp / "intri.yml", calib)
+        assert not (tmp / "intri.yml").exists()
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1.0, np.pi - 1e-7, np.pi])

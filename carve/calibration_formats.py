@@ -141,6 +141,17 @@ def _camera(source: Path, name: str, K, dist, R, t, size) -> Camera:
         raise ValueError(f"{source}: {err}") from None
 
 
+def _calibration(source: Path, cameras: list[Camera], fps: float, none: str) -> Calibration:
+    """The cameras read from ``source`` as a :class:`Calibration` (``none``: the message when
+    there are none), its errors naming the file."""
+    if not cameras:
+        raise ValueError(f"{source}: {none}")
+    try:
+        return Calibration(tuple(cameras), fps=fps)
+    except ValueError as err:
+        raise ValueError(f"{source}: {err}") from None
+
+
 def _rodrigues(vector: np.ndarray) -> np.ndarray:
     """Rotation vector (axis times angle, radians) -> rotation matrix (Rodrigues' formula)."""
     r = np.asarray(vector, np.float64).reshape(3)
@@ -208,13 +219,8 @@ def read_toml_calibration(path: str | os.PathLike, *, fps: float = 30.0) -> Cali
             _rodrigues(_finite(p, name, "rotation", table["rotation"], (3,))),
             _finite(p, name, "translation", table["translation"], (3,)),
             _finite(p, name, "size", table["size"], (2,))))
-    if not cameras:
-        raise ValueError(f"{p}: no camera table (with a 'matrix') in this TOML; is it a Pose2Sim "
-                         "or anipose calibration?")
-    try:
-        return Calibration(tuple(cameras), fps=fps)
-    except ValueError as err:
-        raise ValueError(f"{p}: {err}") from None
+    return _calibration(p, cameras, fps, "no camera table (with a 'matrix') in this TOML; is "
+                        "it a Pose2Sim or anipose calibration?")
 
 
 def _toml_list(values) -> str:
@@ -320,10 +326,7 @@ def read_opencv_calibration(path: str | os.PathLike, *, fps: float = 30.0) -> Ca
     finally:
         intri.release()
         extri.release()
-    try:
-        return Calibration(tuple(cameras), fps=fps)
-    except ValueError as err:
-        raise ValueError(f"{intri_path}: {err}") from None
+    return _calibration(intri_path, cameras, fps, "no camera in 'names'")
 
 
 def write_opencv_calibration(path: str | os.PathLike, calibration: Calibration) -> Path:
@@ -433,10 +436,5 @@ def read_qca_calibration(path: str | os.PathLike, *, fps: float = 30.0) -> Calib
         tang = [_attr(p, intr, f"tangentalDistortion{i}", name) / s for i in (1, 2)]
         cameras.append(_camera(p, name, K, [k[0], k[1], tang[0], tang[1], k[2]], R,
                                -R @ centre, (width, height)))
-    if not cameras:
-        raise ValueError(f"{p}: no active <camera> in this file; is it a Qualisys QCA "
-                         "calibration?")
-    try:
-        return Calibration(tuple(cameras), fps=fps)
-    except ValueError as err:
-        raise ValueError(f"{p}: {err}") from None
+    return _calibration(p, cameras, fps, "no active <camera> in this file; is it a Qualisys QCA "
+                        "calibration?")

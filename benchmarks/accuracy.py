@@ -25,6 +25,7 @@ import numpy as np
 
 from benchmarks import methods as M
 from benchmarks._context import CaptureSpec, Context, descriptor_key, resolve_training
+from tracker.output import jsonable
 
 __all__ = ["Protocol", "run_accuracy", "accuracy_tables"]
 
@@ -164,10 +165,10 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
                                  "frames/s", t0)
             if ctx.checkpoint is not None:  # a run that fails later keeps what it finished
                 ctx.checkpoint("accuracy", {"suite": "accuracy", "complete": False,
-                                            "protocols": _clean(protocols),
-                                            "rows": _clean(rows)})
-    return {"suite": "accuracy", "complete": True, "protocols": _clean(protocols),
-            "rows": _clean(rows)}
+                                            "protocols": jsonable(protocols),
+                                            "rows": jsonable(rows)})
+    return {"suite": "accuracy", "complete": True, "protocols": jsonable(protocols),
+            "rows": jsonable(rows)}
 
 
 #: Rounds of the trackers' interleaved timing (each round times each compiled scan once), at
@@ -210,16 +211,6 @@ def _over_runs(scores: list[dict]) -> dict:
 
 def _listed(kw: dict) -> dict:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in kw.items()}
-
-
-def _clean(v):
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    return v
 
 
 def _fmt(v, digits: int) -> str:

@@ -42,7 +42,7 @@ from carve.calibration import Calibration, read_calibration, write_calibration
 from carve.cameras import Camera
 from carve.files import atomic_text
 
-__all__ = ["CALIBRATION_FORMATS", "read_any_calibration", "write_any_calibration",
+__all__ = ["CALIBRATION_FORMATS", "opencv_folder", "read_any_calibration", "write_any_calibration",
            "read_toml_calibration", "write_toml_calibration", "read_opencv_calibration",
            "write_opencv_calibration", "read_qca_calibration", "calibration_format"]
 
@@ -212,10 +212,10 @@ def read_toml_calibration(path: str | os.PathLike, *, fps: float = 30.0) -> Cali
         if table.get("fisheye", False):
             raise ValueError(f"{p}: camera {name!r}: fisheye cameras are not supported (volpose "
                              "uses OpenCV's pinhole model with radial-tangential distortion)")
-        dist = np.ravel(np.asarray(table["distortions"], dtype=object))
         cameras.append(_camera(
             p, name, _finite(p, name, "matrix", table["matrix"], (3, 3)),
-            _finite(p, name, "distortions", table["distortions"], (len(dist),)),
+            _finite(p, name, "distortions", table["distortions"],
+                    (np.size(table["distortions"]),)),
             _rodrigues(_finite(p, name, "rotation", table["rotation"], (3,))),
             _finite(p, name, "translation", table["translation"], (3,)),
             _finite(p, name, "size", table["size"], (2,))))
@@ -329,6 +329,19 @@ def read_opencv_calibration(path: str | os.PathLike, *, fps: float = 30.0) -> Ca
     return _calibration(intri_path, cameras, fps, "no camera in 'names'")
 
 
+def opencv_folder(path: str | os.PathLike) -> Path:
+    """The folder an OpenCV (EasyMocap) calibration goes to: ``path`` itself, or the folder of
+    ``.../intri.yml`` / ``.../extri.yml``; any other ``.yml`` name is refused (the format is
+    two files with fixed names)."""
+    p = Path(path)
+    if p.suffix.lower() not in (".yml", ".yaml"):
+        return p
+    if p.stem.lower() not in ("intri", "extri"):
+        raise ValueError(f"{p}: an OpenCV (EasyMocap) calibration is two files; give "
+                         ".../intri.yml (extri.yml is written beside it) or a folder")
+    return p.parent
+
+
 def write_opencv_calibration(path: str | os.PathLike, calibration: Calibration) -> Path:
     """Write ``intri.yml`` and ``extri.yml`` (EasyMocap's layout, plus ``W_`` / ``H_`` image
     sizes) into the folder ``path`` (or beside ``path`` when it names one of them); returns the
@@ -338,13 +351,7 @@ def write_opencv_calibration(path: str | os.PathLike, calibration: Calibration) 
     from carve.files import atomic_output
 
     p = Path(path)
-    if p.suffix.lower() in (".yml", ".yaml"):
-        if p.stem.lower() not in ("intri", "extri"):
-            raise ValueError(f"{p}: an OpenCV (EasyMocap) calibration is two files; give "
-                             ".../intri.yml (extri.yml is written beside it) or a folder")
-        folder = p.parent
-    else:
-        folder = p
+    folder = opencv_folder(p)
     names = [cam.name for cam in calibration.cameras]
     bad = [n for n in names if not re.fullmatch(r"[A-Za-z0-9_-]+", n)]
     if bad:

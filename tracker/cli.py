@@ -295,6 +295,7 @@ def _run_calib_convert(args) -> int:
     from carve.calibration_formats import (
         CALIBRATION_FORMATS,
         calibration_format,
+        opencv_folder,
         read_any_calibration,
         write_any_calibration,
     )
@@ -306,9 +307,8 @@ def _run_calib_convert(args) -> int:
     if out_kind == "qca":
         raise ValueError(f"OUT {args.out}: volpose does not write Qualisys QCA; write "
                          "calibration.json, a .toml or .../intri.yml")
-    if out_kind == "opencv" and args.out.stem.lower() not in ("intri", "extri"):
-        raise ValueError(f"OUT {args.out}: an OpenCV (EasyMocap) calibration is two files; give "
-                         ".../intri.yml (extri.yml is written beside it)")
+    if out_kind == "opencv":
+        _option("OUT", opencv_folder, args.out)
     _output(args.out, "OUT")
     if not args.source.exists():
         raise FileNotFoundError(f"SOURCE {args.source}: no such calibration; check the path")

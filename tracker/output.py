@@ -54,6 +54,7 @@ __all__ = [
     "write_estimate",
     "frames_record",
     "write_frames_json",
+    "jsonable",
     "atomic_output",
     "atomic_text",
 ]
@@ -307,18 +308,19 @@ def write_estimate(estimates: PoseEstimates, path: str | os.PathLike, skeleton: 
     return mocap.write_amc(motion, path)
 
 
-def _jsonable(value: Any) -> Any:
-    """Plain JSON values: arrays to (nested) lists, non-finite floats to null."""
+def jsonable(value: Any) -> Any:
+    """``value`` as plain JSON values: arrays and tuples to (nested) lists, numpy scalars to
+    Python numbers, paths to strings, non-finite floats to null (JSON has no NaN)."""
     if isinstance(value, np.ndarray):
-        return [_jsonable(v) for v in value.tolist()] if value.ndim else _jsonable(value.item())
+        return [jsonable(v) for v in value.tolist()] if value.ndim else jsonable(value.item())
     if isinstance(value, np.generic):
-        return _jsonable(value.item())
+        return jsonable(value.item())
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     return value
@@ -358,7 +360,7 @@ def frames_record(estimates: PoseEstimates, *, extra: Mapping[str, Any] | None =
     clash = reserved & set(extra or {})
     if clash:
         raise ValueError(f"write_frames_json: extra may not redefine {sorted(clash)}")
-    doc.update(_jsonable(dict(extra or {})))
+    doc.update(jsonable(dict(extra or {})))
     heading_deg = np.rad2deg(estimates.heading)
     columns: dict[str, Callable[[int], Any]] = {
         "frame": lambda i: i,
@@ -380,7 +382,7 @@ def frames_record(estimates: PoseEstimates, *, extra: Mapping[str, Any] | None =
             raise ValueError(f"write_frames_json: extras key {key!r} clashes with a standard "
                              "per-frame field; rename it")
         columns[key] = arr.__getitem__
-    doc["frames"] = [{k: _jsonable(get(i)) for k, get in columns.items()}
+    doc["frames"] = [{k: jsonable(get(i)) for k, get in columns.items()}
                      for i in range(estimates.n_frames)]
     return doc
 

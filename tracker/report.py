@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from carve.files import atomic_text
+from tracker.output import jsonable
 
 __all__ = ["SubjectResult", "results_table", "write_report", "SEED_RMS_DEG"]
 
@@ -240,19 +241,6 @@ def _markdown(*, settings, seed: int, results: Sequence[SubjectResult],
     return "\n".join(lines)
 
 
-def _clean(v):
-    """JSON-ready: non-finite floats become None, paths strings, tuples lists."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    if isinstance(v, Path):
-        return str(v)
-    return v
-
-
 def write_report(out: Path, *, settings, seed: int, clock, results: Sequence[SubjectResult],
                  figures: Sequence[Path], machine: dict, unconverged: Sequence[str] = (),
                  complete: bool, kind: str, budget_s: float) -> Path:
@@ -287,7 +275,7 @@ def write_report(out: Path, *, settings, seed: int, clock, results: Sequence[Sub
     text = _markdown(settings=settings, seed=seed, results=results, stages=clock.stages,
                      total=total, machine=machine, figures=figures, unconverged=unconverged,
                      complete=complete, kind=kind, budget_s=budget_s)
-    doc = _clean({
+    doc = jsonable({
         "complete": complete,
         "total_s": total,
         "seed": seed,

@@ -231,6 +231,16 @@ CASES = {
                            "99_99.amc: no such motion file", "shipped with volpose",
                            "18_15.amc", "05_02.amc"),
     "synth_mocap_wrong_kind": (["synth", "{text}", "--out", "{tmp}/c"], "MOCAP", ".amc or .bvh"),
+    "synth_calibration_unknown_format": (["synth", "{take}", "--out", "{tmp}/c",
+                                          "--calibration", "{text}"],
+                                         "--calibration", "notes.txt",
+                                         "unknown calibration format"),
+    "synth_calibration_missing": (["synth", "{take}", "--out", "{tmp}/c", "--calibration",
+                                   "{tmp}/rig.toml"], "--calibration", "rig.toml",
+                                  "no such calibration file"),
+    "synth_calibration_out_of_view": (["synth", "{take}", "--out", "{tmp}/c", "--frames", "40:42",
+                                       "--calibration", "{cap4}/calibration.json"],
+                                      "--calibration", "leaves the view of camera", "--frames"),
     # eval
     "eval_no_estimate": (["eval", "{tmp}/e.bvh", "{cap4}"], "ESTIMATE", "no such file"),
     "eval_estimate_suffix": (["eval", "{text}", "{cap4}"], "ESTIMATE", ".bvh or .amc"),
@@ -255,6 +265,11 @@ CASES = {
     "calib_fps_zero": (["calib", "convert", "{cap4}/calibration.json", "{tmp}/c.toml",
                         "--fps", "0"], "--fps: must be a positive frame rate"),
     "calib_no_action": (["calib"], "ACTION"),
+    # view (the refusals that need rerun-sdk are in tests/tracker/test_viewer.py)
+    "view_no_out": (["view", "{cap4}"], "one of the arguments --out --spawn is required"),
+    # segment (the refusals that need videos are in tests/test_cli_segment.py)
+    "segment_no_calibration": (["segment", "{tmp}", "--out", "{tmp}/cap"],
+                               "the following arguments are required: --calibration"),
 }
 
 
@@ -427,3 +442,22 @@ def test_version(tmp_path) -> None:
         proc = subprocess.run([str(script), "--version"], capture_output=True, text=True,
                               cwd=tmp_path)
         assert proc.returncode == 0 and proc.stdout.strip() == f"volpose {version('volpose')}"
+
+
+def test_track_writes_a_rerun_recording(trained, truth_capture, tmp_path) -> None:
+    """``--rerun FILE.rrd``: the estimate written, logged beside the capture's cameras,
+    silhouettes, hulls and ground truth (tests/tracker/test_viewer.py checks the contents)."""
+    pytest.importorskip("rerun")
+    from tracker.viewer import recorded_entities
+
+    _, model = trained
+    out, recording = tmp_path / "e.bvh", tmp_path / "new" / "r.rrd"
+    proc = volpose("track", str(model), str(truth_capture), "--out", str(out), "--rerun",
+                   str(recording), "--particles", "20", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert f"recorded frames 0:12 into {recording}" in proc.stdout
+    rows = recorded_entities(recording)
+    for entity in ("world/hull", "world/truth/bones", "world/estimate/bones",
+                   "world/estimate/joints", "world/cameras/cam0/silhouette"):
+        assert rows.get(entity) == 12, (entity, rows.get(entity))
+    assert rows["error/joint_angle_rms_deg"] == 12 + 1  # a value per frame, the series' style

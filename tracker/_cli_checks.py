@@ -71,6 +71,22 @@ def _natural(text: str) -> int:
     return value
 
 
+def _offsets(text: str) -> dict[str, int]:
+    """Parse ``cam=N,cam=N`` (frames of each camera's video to skip) into a dict."""
+    out: dict[str, int] = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        name, _, number = item.partition("=")
+        if not name or not number.strip().isdigit():
+            raise argparse.ArgumentTypeError(
+                f"expected CAMERA=N,... with N >= 0 frames to skip, got {item!r}")
+        if name.strip() in out:
+            raise argparse.ArgumentTypeError(f"camera {name.strip()!r} is given twice")
+        out[name.strip()] = int(number)
+    if not out:
+        raise argparse.ArgumentTypeError(f"expected CAMERA=N,..., got {text!r}")
+    return out
+
+
 # --- checks before any work ----------------------------------------------------------------
 
 #: ``<Class>: <field> must ..., got X`` (the settings dataclasses' ValueError).
@@ -139,6 +155,20 @@ def _input_folder(path: Path, what: str, fix: str) -> Path:
 
 
 _CAPTURE_FIX = "give a capture folder (calibration.json and silhouettes/, docs/formats.md)"
+
+
+def _calibration_input(path: Path | None, what: str) -> Path | None:
+    """A calibration file to read (any of :data:`carve.calibration_formats.CALIBRATION_FORMATS`,
+    by its name): it must exist and read without error (read here once, before any work)."""
+    if path is None:
+        return None
+    from carve.calibration_formats import calibration_format, read_any_calibration
+
+    _option(what, calibration_format, path)
+    if not path.exists():
+        raise FileNotFoundError(f"{what} {path}: no such calibration file; check the path")
+    _option(what, read_any_calibration, path)
+    return path
 
 
 def _open_capture(path: Path, carving=None):

@@ -34,12 +34,14 @@ from tracker._cli_checks import (
     _CAPTURE_FIX,
     _bins,
     _box,
+    _calibration_input,
     _carving,
     _descriptor,
     _frames,
     _input_file,
     _input_folder,
     _natural,
+    _offsets,
     _one_line_warnings,
     _open_capture,
     _option,
@@ -96,13 +98,17 @@ def _add_synth(sub) -> None:
                    help="body preset: average, tall, petite or broad (studio.SUBJECTS)")
     p.add_argument("--clothing", default="tight", help="tight, skirt or kimono")
     p.add_argument("--frames", type=_frames, default=(None, None),
-                   help="capture frames A:B at the capture rate (30 fps)")
+                   help="capture frames A:B at the capture rate (30 fps, or the calibration's)")
     p.add_argument("--seed", type=_natural, default=0, help="seed of all noise")
     p.add_argument("--noise", default="none",
                    help="none, low, medium or high: mask erosion/dilation, blobs, holes and "
                         "jitter of the published calibration")
     p.add_argument("--preview", type=Path, default=None,
-                   help="also draw the 8 silhouettes of the first frame into this PNG")
+                   help="also draw every camera's silhouette of the first frame into this PNG")
+    p.add_argument("--calibration", type=Path, default=None, metavar="CALIB",
+                   help="render through this rig instead of the studio's 8-camera ring: its "
+                   "cameras, image sizes and frame rate, the performer placed at the centre of "
+                   "its common view (calibration.json, *.toml, intri.yml, *.qca)")
     p.set_defaults(run=_run_synth)
 
 
@@ -136,12 +142,65 @@ def _run_synth(args) -> int:
     _output(args.preview, "--preview", suffixes=(".png",))
     skeleton = _input_file(args.skeleton, "--skeleton", suffixes=(".asf",))
     source, note = _motion_file(args.mocap)
+    _calibration_input(args.calibration, "--calibration")
     if note:
         print(note, file=sys.stderr)
     with _output_folders(args.preview):
         summary = synthesize(source, args.out, skeleton=skeleton, subject=args.subject,
                              clothing=args.clothing, frames=args.frames, seed=args.seed,
-                             noise=args.noise, preview=args.preview, progress=True)
+                             noise=args.noise, preview=args.preview, progress=True,
+                             calibration=args.calibration)
+    print(summary)
+    return EXIT_OK
+
+
+# --- segment -------------------------------------------------------------------------------
+
+
+def _add_segment(sub) -> None:
+    p = sub.add_parser("segment", help="camera videos to a capture folder of silhouettes")
+    p.add_argument("videos", type=Path, metavar="VIDEOS",
+                   help="folder with one video per camera, named after it (cam_01 finds "
+                   "cam01.mp4)")
+    p.add_argument("--calibration", type=Path, required=True, metavar="CALIB",
+                   help="the cameras: calibration.json, *.toml (Pose2Sim, anipose), intri.yml "
+                   "(OpenCV), *.qca (Qualisys)")
+    p.add_argument("--out", type=Path, required=True, help="capture folder to write")
+    p.add_argument("--method", default=None,
+                   help="person (a learned person segmenter, the segment extra; the default "
+                   "when installed) or background (background subtraction)")
+    p.add_argument("--background", type=Path, default=None, metavar="PLATE",
+                   help="--method background: folder of clean plates (videos or images of the "
+                   "empty scene), one per camera; without it the take's own median, where "
+                   "still parts become background")
+    p.add_argument("--frames", type=_frames, default=(None, None),
+                   help="capture frames A:B (frames of the videos, after --offsets)")
+    p.add_argument("--offsets", type=_offsets, default=None, metavar="CAM=N,...",
+                   help="frames to skip at the start of a camera's video (unsynchronised "
+                   "starts)")
+    p.add_argument("--preview", type=Path, default=None,
+                   help="also draw the first frame's images with their silhouettes into this "
+                   "PNG")
+    p.set_defaults(run=_run_segment)
+
+
+def _run_segment(args) -> int:
+    from carve.segmentation import plan_segmentation, run_segmentation
+
+    _output(args.out, "--out", folder=True)
+    _output(args.preview, "--preview", suffixes=(".png",))
+    _input_folder(args.videos, "VIDEOS", "give the folder of the videos, one per camera")
+    _calibration_input(args.calibration, "--calibration")
+    if args.background is not None:
+        _input_folder(args.background, "--background",
+                      "give the folder of the clean plates, one per camera")
+    plan = plan_segmentation(args.videos, args.calibration, method=args.method,
+                             background=args.background, frames=args.frames,
+                             offsets=args.offsets)
+    for line in (*plan.notes, *plan.mapping_lines()):
+        print(f"volpose segment: {line}", file=sys.stderr)
+    with _output_folders(args.out, args.preview):
+        summary = run_segmentation(plan, args.out, preview=args.preview, progress=True)
     print(summary)
     return EXIT_OK
 
@@ -160,6 +219,9 @@ def _add_eval(sub) -> None:
     p.add_argument("--skeleton", type=Path, default=None, metavar="SKEL.asf",
                    help="ASF of an AMC estimate, or the ASF to read a BVH's channels on "
                         "(default: beside the AMC / the truth's skeleton)")
+    p.add_argument("--train", type=Path, nargs="+", default=None, metavar="CAPTURE",
+                   help="the training captures of the model: also print the floors (mean "
+                        "pose; nearest training pose, whole, by halves and by limb group)")
     p.set_defaults(run=_run_eval)
 
 
@@ -172,19 +234,41 @@ def _run_eval(args) -> int:
                 fix="give the estimate `volpose track` wrote")
     _input_folder(args.capture, "CAPTURE", _CAPTURE_FIX)
     _input_file(args.skeleton, "--skeleton", suffixes=(".asf",))
+    train_truths = [_ground_truth(c, "--train") for c in args.train or ()]
     evaluation = evaluate_files(args.estimate, args.capture, skeleton=args.skeleton)
     print(evaluation.summary())
     print()
     print(evaluation.table())
+    floors = None
+    if train_truths:
+        from carve.capture import open_capture
+        from tracker.baselines import floors_of
+
+        floors = floors_of(train_truths, open_capture(args.capture).ground_truth())
+        print()
+        print(floors.summary(evaluation.rms_deg))
     with _output_folders(args.json):
         if args.json is not None:
-            print(f"metrics: {write_metrics_json(evaluation, args.json)}")
+            print(f"metrics: {write_metrics_json(evaluation, args.json, floors=floors)}")
         if args.plot is not None:
             from tracker.figures import write_plots
 
             for path in write_plots(evaluation, args.plot):
                 print(f"figure: {path}")
     return EXIT_OK
+
+
+def _ground_truth(path: Path, option: str):
+    """The ground truth of the capture folder ``path`` given to ``option`` (checked)."""
+    from carve.capture import open_capture
+
+    _input_folder(path, option, _CAPTURE_FIX)
+    truth = open_capture(path).ground_truth()
+    if truth is None:
+        raise ValueError(f"{option} {path}: the capture has no ground truth (poses.amc + "
+                         "skeleton.asf, or poses.bvh); give the captures the model was "
+                         "trained on")
+    return truth
 
 
 # --- carve ---------------------------------------------------------------------------------
@@ -402,6 +486,9 @@ def _add_track(sub) -> None:
     p.add_argument("--particles", type=int, default=None,
                    help="particles of the tracker, >= 1 (default: TrackingParams' default, 120)")
     p.add_argument("--seed", type=_natural, default=0, help="seed of the particle filter")
+    p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
+                   help="also write a 3D recording (rerun): cameras, silhouettes, hulls, the "
+                   "estimate and the ground truth (needs the viewer extra)")
     p.set_defaults(run=_run_track)
 
 
@@ -427,13 +514,18 @@ def _run_track(args) -> int:
 
         _option("--out", lambda _: require_c3d(), args.out)  # the optional extra, before work
     _output(args.json, "--json", suffixes=(".json",))
+    if args.rerun is not None:
+        from tracker.viewer import require_rerun
+
+        _option("--rerun", lambda _: require_rerun(), args.rerun)  # the optional extra
+        _output(args.rerun, "--rerun", suffixes=(".rrd",))
     _input_file(args.model, "MODEL", fix="train one with `volpose train`")
     _input_file(args.skeleton, "--skeleton", suffixes=(".asf",),
                 fix="give an ASF file (the estimate's channels are the ASF joint angles)")
     capture = _open_capture(args.capture)
     model = Model.load(args.model)
     skeleton = mocap.read_asf(args.skeleton) if args.skeleton is not None else skeleton_of(model)
-    with _output_folders(args.out, args.json):
+    with _output_folders(args.out, args.json, args.rerun):
         result = track_capture(VolumeTracker(model, params), capture, seed=args.seed,
                                progress=True)
         fps = float(model.metadata.get("fps", 30.0))
@@ -441,6 +533,16 @@ def _run_track(args) -> int:
         if args.json is not None:
             write_frames_json(result.estimates, args.json, extra={"timings": result.timings},
                               joints=joint_positions(result.estimates, skeleton, fps=fps))
+        if args.rerun is not None:
+            from tracker.output import estimates_to_motion
+            from tracker.settings import settings_of
+            from tracker.viewer import write_recording
+
+            # The motion write_estimate wrote, on the hulls carved as the tracker carved them.
+            recording = write_recording(
+                capture, args.rerun, estimate=estimates_to_motion(result.estimates, skeleton,
+                                                                  fps=fps),
+                carving=settings_of(model).carving, progress=True)
     t = result.timings
     print(f"wrote {args.out}: {result.estimates.n_frames} frames, "
           f"{result.estimates.n_estimated} with an estimate")
@@ -448,6 +550,56 @@ def _run_track(args) -> int:
           f"describe {t['describe_ms']:.1f} ms, track {t['track_ms']:.2f} ms; end to end "
           f"{t['wall_fps']:.1f} frames/s wall ({t['end_to_end_fps']:.1f} with the stages one "
           f"after another); compile {t['compile_s']:.1f} s ({t['threads']})")
+    if args.rerun is not None:
+        print(recording)
+    return EXIT_OK
+
+
+# --- view ----------------------------------------------------------------------------------
+
+
+def _add_view(sub) -> None:
+    p = sub.add_parser("view", help="look at a capture in 3D (rerun): cameras, silhouettes, "
+                       "hulls, estimated and true skeletons, error over time")
+    p.add_argument("capture", type=Path, help="capture folder")
+    p.add_argument("--estimate", type=Path, default=None, metavar="FILE",
+                   help="an estimate (.bvh, or .amc with its .asf) from `volpose track`")
+    p.add_argument("--skeleton", type=Path, default=None, metavar="SKEL.asf",
+                   help="ASF of an AMC estimate (default: beside it)")
+    p.add_argument("--volumes", type=Path, default=None, metavar="DIR",
+                   help="hulls from `volpose carve --out DIR` (default: carve each frame)")
+    p.add_argument("--frames", type=_frames, default=(None, None),
+                   help="capture frames A:B (default: all)")
+    _add_carving_options(p, box=False)
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", type=Path, default=None, metavar="FILE.rrd",
+                       help="write the recording to this file (no display needed; open it "
+                       "with `rerun FILE.rrd`)")
+    where.add_argument("--spawn", action="store_true",
+                       help="open the recording in a rerun viewer on this machine")
+    p.set_defaults(run=_run_view)
+
+
+def _run_view(args) -> int:
+    from tracker.viewer import check_display, require_rerun, write_recording
+
+    require_rerun()  # the optional extra, before anything else
+    if args.spawn:
+        check_display()
+    carving = _carving(args)
+    _output(args.out, "--out", suffixes=(".rrd",))
+    _input_file(args.estimate, "--estimate", suffixes=(".bvh", ".amc"),
+                fix="give the estimate `volpose track` wrote")
+    _input_file(args.skeleton, "--skeleton", suffixes=(".asf",))
+    if args.volumes is not None:
+        _input_folder(args.volumes, "--volumes", "give the folder `volpose carve --out` wrote")
+    capture = _open_capture(args.capture, carving)
+    with _output_folders(args.out):
+        summary = write_recording(capture, args.out, estimate=args.estimate,
+                                  skeleton=args.skeleton, volumes=args.volumes,
+                                  frames=args.frames, carving=carving, spawn=args.spawn,
+                                  progress=True)
+    print(summary)
     return EXIT_OK
 
 
@@ -542,8 +694,9 @@ def _run_bench(args) -> int:
 
 # --- the command ---------------------------------------------------------------------------
 
-_VERBS: tuple[Callable, ...] = (_add_synth, _add_calib, _add_eval, _add_carve, _add_describe,
-                                _add_train, _add_track, _add_demo, _add_bench)
+_VERBS: tuple[Callable, ...] = (_add_synth, _add_segment, _add_calib, _add_eval, _add_carve,
+                                _add_describe, _add_train, _add_track, _add_view, _add_demo,
+                                _add_bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

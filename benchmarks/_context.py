@@ -35,10 +35,40 @@ from carve.files import atomic_text
 from tracker.clock import StageClock
 
 __all__ = ["CaptureSpec", "TestSet", "Context", "machine_info", "load_average", "xla_threads",
-           "load_text", "descriptor_key", "resolve_training"]
+           "load_text", "descriptor_key", "resolve_training", "take_file", "BENCH_MOCAP"]
 
 #: Version of the capture specification files (``DIR/captures/<name>.spec.json``).
 SPEC_VERSION = 1
+
+#: The CMU takes of the held-out test protocols (not installed with the package; README there).
+BENCH_MOCAP = Path(__file__).resolve().parent / "data" / "mocap"
+
+
+def take_file(take: str) -> tuple[Path, Path | None]:
+    """The motion file of a CMU take, and its skeleton where it does not lie beside it.
+
+    Parameters
+    ----------
+    take : str
+        A take the package ships (``mocap.SHIPPED_TAKES``) or one in :data:`BENCH_MOCAP`.
+
+    Returns
+    -------
+    motion : Path
+    skeleton : Path or None
+        The shipped ASF of the take's subject when :data:`BENCH_MOCAP` has none.
+    """
+    import mocap
+
+    if take in mocap.SHIPPED_TAKES:
+        return mocap.shipped(take), None
+    path = BENCH_MOCAP / take
+    if not path.is_file():
+        shipped = ", ".join(mocap.SHIPPED_TAKES)
+        raise FileNotFoundError(f"{take}: neither shipped with volpose ({shipped}) nor in "
+                                f"{BENCH_MOCAP}")
+    beside = BENCH_MOCAP / f"{take.split('_')[0]}.asf"
+    return path, None if beside.is_file() else mocap.shipped(beside.name)
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,7 +78,7 @@ class CaptureSpec:
     Parameters
     ----------
     take : str
-        Shipped CMU take (``mocap.shipped``).
+        CMU take (:func:`take_file`).
     frames : (int, int)
         Capture frames ``A:B`` at 30 fps.
     subject, clothing, noise : str
@@ -195,7 +225,6 @@ class Context:
 
     def capture(self, spec: CaptureSpec) -> Path:
         """The capture folder of ``spec``: reused when complete, else synthesised."""
-        import mocap
         from carve.capture import open_capture
         from studio.synth import synthesize
 
@@ -210,7 +239,8 @@ class Context:
         folder.mkdir(parents=True, exist_ok=True)
         spec_path.unlink(missing_ok=True)  # the spec is written only once the capture is whole
         t0 = time.perf_counter()
-        synthesize(mocap.shipped(spec.take), path, subject=spec.subject, clothing=spec.clothing,
+        source, skeleton = take_file(spec.take)
+        synthesize(source, path, skeleton=skeleton, subject=spec.subject, clothing=spec.clothing,
                    frames=spec.frames, seed=spec.seed, noise=spec.noise, width=spec.width,
                    height=spec.height, progress=self.progress)
         cap = open_capture(path)
@@ -239,10 +269,10 @@ class Context:
 
     # -- models -----------------------------------------------------------------------------
 
-    def model(self, capture: Path, *, voxel: float, max_iters: int,
+    def model(self, capture: Path | Sequence[Path], *, voxel: float, max_iters: int,
               bins: tuple[int, int, int] | None = None, latent_dim: int | None = None,
               augment: int | None = None):
-        """Train (or return this run's already trained) model on one capture.
+        """Train (or return this run's already trained) model on one capture or several.
 
         ``voxel``: :attr:`carve.hull.CarvingParams.voxel`; ``max_iters``: the GPDM budget
         (:attr:`tracker.params.TrainingParams.evaluations`); ``bins`` / ``latent_dim`` /
@@ -266,18 +296,20 @@ class Context:
                                 seed=self.seed, augment=kw["augment"])
         carving = CarvingParams(voxel=voxel)
         descriptor = DescriptorParams(*kw["bins"])
-        key = (str(capture), params, carving, descriptor)
+        captures = [capture] if isinstance(capture, str | os.PathLike) else list(capture)
+        key = (tuple(str(c) for c in captures), params, carving, descriptor)
         if key in self._models:
             return self._models[key][0], 0.0
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NotConvergedWarning)
-            model = train([capture], params, carving=carving, descriptor=descriptor,
+            model = train(captures, params, carving=carving, descriptor=descriptor,
                           progress=self.progress)
         gpdm = model.metadata.get("training", {}).get("stages", {}).get("gpdm", {})
         b = descriptor.bins
         seconds = self.clock.record(
-            f"train on {capture.name} (descriptor {b[0]}x{b[1]}x{b[2]}, latent "
+            f"train on {' + '.join(Path(c).name for c in captures)} (descriptor "
+            f"{b[0]}x{b[1]}x{b[2]}, latent "
             f"{params.latent_dim}, {params.augment} augmentation bodies, {max_iters} "
             "evaluations" + ("; the budget ended the fit" if gpdm.get("converged") is False
                              else "") + ")", t0)

@@ -1,18 +1,19 @@
-"""The ``accuracy`` suite of ``volpose bench``: the train/test protocol, every method.
+"""The ``accuracy`` suite of ``volpose bench``: the train/test protocols, every method.
 
-Each :class:`Protocol` trains on one capture and tests on others (``tracker.demo``'s
-:data:`~tracker.demo.CHICKEN` and :data:`~tracker.demo.SALSA` dances: a training subject in
-loose clothing, three other subject presets dancing another performer's take), plus a
-tight-clothing control and one dance tested at the simulator's highest noise level. Per
-protocol:
-train the seed's model (5 x 16 x 2 descriptor, 6-D latent, no augmentation bodies) and
-volpose's (the defaults of :class:`tracker.params.TrainingParams` and
-:class:`descriptor.DescriptorParams`; one model when they are the seed's),
-describe the test captures once, run the five
-methods of :mod:`benchmarks.methods` and the mean-pose baseline, score every test subject.
-The two trackers run ``settings.tracker_runs`` times with different random keys (the
-per-frame methods are deterministic); a tracker's errors are the means over its runs, and its
-rows keep each run's RMS and their spread.
+Each :class:`Protocol` trains on one capture or several (a dance's training take and
+``more_train``) and tests on others (``tracker.demo``'s :data:`~tracker.demo.CHICKEN` and
+:data:`~tracker.demo.SALSA` dances: a training subject in loose clothing, three other subject
+presets dancing another performer's take; a tight-clothing control; one dance tested at the
+simulator's highest noise level). Protocols are ``dev`` (settings are chosen on them) or
+``test`` (held out, reported in tables of their own). Per protocol: train the seed's model
+(5 x 16 x 2 descriptor, 6-D latent, no augmentation bodies) and volpose's (the defaults of
+:class:`tracker.params.TrainingParams` and :class:`descriptor.DescriptorParams`; one model when
+they are the seed's), describe the test captures once, run the five methods of
+:mod:`benchmarks.methods`, the mean-pose baseline and the oracle floors
+(:func:`tracker.baselines.pose_floors`), score every test subject. The two trackers run
+``settings.tracker_runs`` times with different random keys (the per-frame methods are
+deterministic); a tracker's errors are the means over its runs, and its rows keep each run's
+RMS and their spread.
 """
 
 from __future__ import annotations
@@ -23,11 +24,17 @@ from typing import Any
 
 import numpy as np
 
+import mocap
 from benchmarks import methods as M
 from benchmarks._context import CaptureSpec, Context, descriptor_key, resolve_training
 from tracker.output import jsonable
 
 __all__ = ["Protocol", "run_accuracy", "accuracy_tables"]
+
+
+#: The two kinds of protocol: settings are chosen on ``dev`` ones; ``test`` ones are only
+#: reported, so their figures are not tuned to them.
+SPLITS = ("dev", "test")
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,20 +52,39 @@ class Protocol:
     train_noise : str or None
         Noise of the training capture (None: ``noise``). A clean training capture shared
         with another protocol is trained on once.
+    split : {"dev", "test"}
+        ``dev``: settings may be chosen on it; ``test``: held out, reported apart.
+    more_train : tuple of (str, (int, int))
+        Further training takes and their frames, performed by the dance's training subject
+        in its clothing; the model is trained on all of them.
     """
 
     name: str
     dance: Any
     noise: str = "none"
     train_noise: str | None = None
+    split: str = "dev"
+    more_train: tuple = ()
+
+    def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise ValueError(f"Protocol {self.name!r}: split must be one of {SPLITS}, got "
+                             f"{self.split!r}")
+
+    @property
+    def train_takes(self) -> tuple[tuple[str, tuple[int, int]], ...]:
+        """Every training take and its frames, the dance's first."""
+        d = self.dance
+        return ((d.train_take, tuple(d.train_frames)),
+                *((t, tuple(f)) for t, f in self.more_train))
 
     def captures(self, width: int, height: int, seed: int
-                 ) -> tuple[CaptureSpec, list[CaptureSpec]]:
+                 ) -> tuple[list[CaptureSpec], list[CaptureSpec]]:
         d = self.dance
         common = dict(noise=self.noise, width=width, height=height, seed=seed)
-        train = CaptureSpec(d.train_take, tuple(d.train_frames), d.train_subject,
-                            d.train_clothing, **{**common, "noise": self.train_noise or
-                                                 self.noise})
+        train_common = {**common, "noise": self.train_noise or self.noise}
+        train = [CaptureSpec(take, frames, d.train_subject, d.train_clothing, **train_common)
+                 for take, frames in self.train_takes]
         tests = [CaptureSpec(d.test_take, tuple(d.test_frames), s, c, **common)
                  for s, c in d.tests]
         return train, tests
@@ -71,8 +97,8 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
     rows: list[dict] = []
     protocols = []
     for p in settings.protocols:
-        train_spec, test_specs = p.captures(settings.width, settings.height, ctx.seed)
-        train_dir = ctx.capture(train_spec)
+        train_specs, test_specs = p.captures(settings.width, settings.height, ctx.seed)
+        train_dir = [ctx.capture(s) for s in train_specs]
         test_dirs = [ctx.capture(s) for s in test_specs]
 
         seed_model, seed_train_s = ctx.model(train_dir, voxel=settings.voxel,
@@ -96,25 +122,30 @@ def run_accuracy(ctx: Context, settings) -> dict[str, Any]:
         regression, regression_s = M.fit_regression(train_V, train_A, seed=ctx.seed)
         ctx.clock.record(f"{p.name}: training descriptors and poses, fit the regress GP", t0)
 
-        train_truth = open_capture(train_dir).ground_truth()
-        baseline = M.mean_pose_rows(train_truth, vp_tests)
+        train_truths = [open_capture(d).ground_truth() for d in train_dir]
+        baseline = M.mean_pose_rows(train_truths, vp_tests)
         common = []
         for k, spec in enumerate(test_specs):
             t = vp_tests[k]
-            c = {"protocol": p.name, "dance": p.dance.name, "noise": p.noise,
-                 "train": train_spec.name, "subject": spec.subject, "clothing": spec.clothing,
+            c = {"protocol": p.name, "split": p.split, "dance": p.dance.name,
+                 "noise": p.noise, "train": " + ".join(s.name for s in train_specs),
+                 "subject": spec.subject, "clothing": spec.clothing,
                  "n_frames": t.n_frames, "n_valid": int(t.valid.sum())}
             common.append(c)
             rows.append({**c, "method": "mean pose", **M.summary(baseline[k]),
                          "n_estimated": t.n_frames, "fps": None, "compile_s": None,
                          "method_train_s": 0.0, "model_train_s": 0.0})
-            rows.append({**c, "method": "oracle", "rms_deg": float(
-                M.oracle_rms(train_truth, t.truth)), "geodesic_deg": None,
-                "mpjpe_mm": None, "heading_deg": None, "n_estimated": t.n_frames,
-                "fps": None, "compile_s": None, "method_train_s": 0.0, "model_train_s": 0.0})
+            floors = M.floors(train_truths, t.truth)
+            for method, key in ORACLES.items():
+                rows.append({**c, "method": method, "rms_deg": floors[key],
+                             "geodesic_deg": None, "mpjpe_mm": None, "heading_deg": None,
+                             "n_estimated": t.n_frames, "fps": None, "compile_s": None,
+                             "method_train_s": 0.0, "model_train_s": 0.0})
         protocol = {
-            "name": p.name, "dance": p.dance.name, "noise": p.noise,
-            "train_noise": train_spec.noise, "train": train_spec.name,
+            "name": p.name, "split": p.split, "dance": p.dance.name, "noise": p.noise,
+            "train_noise": train_specs[0].noise,
+            "train": " + ".join(s.name for s in train_specs),
+            "train_takes": [[t, list(f)] for t, f in p.train_takes],
             "train_frames": list(p.dance.train_frames), "test_frames": list(p.dance.test_frames),
             "tests": [s.name for s in test_specs], "shared_model": shared,
             "seed_model": {**_listed(seed_kw), "train_s": seed_train_s},
@@ -217,45 +248,94 @@ def _fmt(v, digits: int) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
-TABLE_METHODS = ("mean pose", *M.METHODS, "oracle")
+#: The oracle rows (they know the truth; :class:`tracker.baselines.PoseFloors`): method name ->
+#: floor.
+ORACLES = {"oracle": "nearest", "oracle, halves": "nearest_halves",
+           "oracle, per limb": "nearest_limbs", "oracle, wrists given": "nearest_seen"}
+TABLE_METHODS = ("mean pose", *M.METHODS, *ORACLES)
 #: The per-frame methods first, the trackers last (cheap, robust results are kept first).
 _EXECUTION_ORDER = (*M.PER_FRAME, "volpose", "seed")
 
+_SPLIT_TITLES = {"dev": "dev protocols (settings are chosen on these)",
+                 "test": "test protocols (held out: no setting was chosen on them)"}
 
-def accuracy_tables(doc: dict[str, Any]) -> str:
-    """Markdown: a summary (mean RMS per protocol and method) and one table per protocol."""
+
+def _mean(rows: list[dict], protocol: str, method: str, key: str):
+    vals = [r[key] for r in rows if r["protocol"] == protocol and r["method"] == method
+            and r.get(key) is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _summary_table(doc: dict[str, Any], split: str) -> list[str]:
     rows = doc["rows"]
-    names = [p["name"] for p in doc["protocols"]]
-    out = ["### Mean RMS joint-angle error (degrees) over the test subjects", "",
+    names = [p["name"] for p in doc["protocols"] if p.get("split", "dev") == split]
+    if not names:
+        return []
+    out = [f"### Mean RMS joint-angle error (degrees) over the test subjects: "
+           f"{_SPLIT_TITLES[split]}", "",
            "| method | " + " | ".join(names) + " |",
            "|---|" + "---:|" * len(names)]
     for m in TABLE_METHODS:
-        cells = []
-        for name in names:
-            vals = [r["rms_deg"] for r in rows if r["protocol"] == name and r["method"] == m]
-            cells.append(_fmt(float(np.mean(vals)), 2) if vals else "n/a")
-        out.append(f"| {m} | " + " | ".join(cells) + " |")
-    speeds = [p.get("speed") for p in doc["protocols"]]
-    if any(speeds):
+        out.append(f"| {m} | " + " | ".join(_fmt(_mean(rows, n, m, "rms_deg"), 2)
+                                            for n in names) + " |")
+    ratio = []
+    for n in names:
+        vp, mp = _mean(rows, n, "volpose", "rms_deg"), _mean(rows, n, "mean pose", "rms_deg")
+        ratio.append(_fmt(vp / mp if vp is not None and mp else None, 2))
+    out.append("| volpose / mean pose | " + " | ".join(ratio) + " |")
+    speeds = {p["name"]: p.get("speed") for p in doc["protocols"]}
+    if any(speeds[n] for n in names):
         out.append("| volpose frames/s over seed's | " + " | ".join(
-            _fmt(sp and sp["volpose_over_seed"], 2) for sp in speeds) + " |")
+            _fmt(speeds[n] and speeds[n]["volpose_over_seed"], 2) for n in names) + " |")
+    out += ["", f"Heading, MPJPE and where the error is ({split}; means over the test "
+            "subjects):", "",
+            "| protocol | method | heading (deg) | turned > 90 deg (%) | MPJPE (mm) "
+            "| MPJPE with root orientation (mm) | MPJPE, root aligned (mm) "
+            "| without wrist twists (deg) | " + " | ".join(LIMB_COLUMNS) + " |",
+            "|---|---|" + "---:|" * (6 + len(LIMB_COLUMNS))]
+    for n in names:
+        for m in ("mean pose", *M.TRACKERS):
+            cells = [_fmt(_mean(rows, n, m, k), d) for k, d in (
+                ("heading_deg", 1), ("turned_pct", 1), ("mpjpe_mm", 1), ("mpjpe_root_mm", 1),
+                ("mpjpe_pose_mm", 1), ("rms_seen_deg", 2))]
+            cells += [_fmt(_mean(rows, n, m, f"rms_{g}_deg"), 2) for g in LIMB_COLUMNS]
+            out.append(f"| {n} | {m} | " + " | ".join(cells) + " |")
+    out.append("")
+    return out
+
+
+#: The limb groups of the breakdown columns.
+LIMB_COLUMNS = tuple(mocap.LIMB_GROUPS)
+
+
+def accuracy_tables(doc: dict[str, Any]) -> str:
+    """Markdown: per split (dev, then test) a summary (mean RMS per protocol and method, the
+    volpose-over-mean-pose ratio) and a heading / MPJPE / limb-group table; then one table per
+    protocol."""
+    rows = doc["rows"]
+    out: list[str] = []
+    for split in SPLITS:
+        out += _summary_table(doc, split)
+    speeds = [p.get("speed") for p in doc["protocols"]]
     runs = max((r.get("runs", 1) for r in rows), default=1)
     if runs > 1:
-        out += ["", f"The trackers' errors are means over {runs} runs with different random "
+        out += [f"The trackers' errors are means over {runs} runs with different random "
                 "keys (± their standard deviation in the tables below); compile time is the "
-                "first run's."]
+                "first run's. The oracles know the truth: the training pose nearest to each "
+                "test frame, whole, by upper and lower body, by limb group, or with the wrist "
+                "twists (which a hull cannot show) given.", ""]
     if any(speeds):
         rounds = sorted({sp["rounds"] for sp in speeds if sp})
         span = (f"{rounds[0]}" if len(rounds) == 1 else f"{rounds[0]}-{rounds[-1]}")
-        out += ["", "The trackers' frames/s come from timing their compiled programs in turn "
+        out += ["The trackers' frames/s come from timing their compiled programs in turn "
                 f"({span} rounds, at least {INTERLEAVED_SECONDS:.0f} s of timed calls per "
                 "protocol; medians); the speed ratio is the median of the round-by-round "
-                "ratios."]
-    out.append("")
+                "ratios.", ""]
     for p in doc["protocols"]:
         noise = (f"noise `{p['noise']}`" if p.get("train_noise", p["noise"]) == p["noise"]
                  else f"test noise `{p['noise']}`, training noise `{p['train_noise']}`")
-        out += [f"### {p['name']} ({noise}; train `{p['train']}`)", "",
+        out += [f"### {p['name']} ({p.get('split', 'dev')}; {noise}; train `{p['train']}`)",
+                "",
                 "| method | subject | RMS (deg) | geodesic (deg) | MPJPE (mm) | heading (deg) "
                 "| frames/s | compile (s) |",
                 "|---|---|---:|---:|---:|---:|---:|---:|"]

@@ -2,14 +2,21 @@
 
 Suites (:data:`SUITES`):
 
-- ``accuracy`` (:mod:`benchmarks.accuracy`): the train/test protocol (two dances, each
-  trained on one subject in loose clothing and tested on three other presets; a
-  tight-clothing control; one dance tested at the simulator's highest noise level), every
-  method of :mod:`benchmarks.methods` (``seed``, ``nearest``, ``regress``, ``backmap``,
-  ``volpose``) and the mean-pose baseline: RMS joint-angle error, MPJPE, heading error,
-  frames/s, compile time per method and test subject;
+- ``accuracy`` (:mod:`benchmarks.accuracy`): the train/test protocols, in two splits. Dev
+  protocols, on which settings are chosen: two dances, each trained on one subject in loose
+  clothing and tested on three other presets; a tight-clothing control; one dance tested at
+  the simulator's highest noise level. Test protocols, held out and reported apart: salsa
+  trained on three lead takes and tested on the follow's, subject 05's modern dance (three
+  takes -> a fourth), the Macarena's first half -> its second. Every method of
+  :mod:`benchmarks.methods` (``seed``, ``nearest``, ``regress``, ``backmap``, ``volpose``),
+  the mean-pose baseline and the oracle floors (:func:`tracker.baselines.pose_floors`):
+  RMS joint-angle error (and per limb group), MPJPE (with and without the root orientation),
+  heading error and the share of frames turned round, frames/s, compile time per method and
+  test subject;
 - ``ablations`` (:mod:`benchmarks.ablations`): particles, descriptor resolution and latent
-  dimension, with plots.
+  dimension, with plots;
+- ``segmentation`` (:mod:`benchmarks.segmentation`): camera videos -> silhouettes -> hull,
+  video decoding and both segmentation methods in frames/s, and which stage bounds the path.
 
 The speed benchmarks of the single stages stay standalone (``python -m benchmarks.tracking``,
 ``benchmarks.end_to_end``, ``benchmarks.carving``, ...).
@@ -26,9 +33,9 @@ Everything lands in one folder::
 Captures are simulated deterministically from the seed and reused when a complete one with the
 same specification is already in ``DIR/captures`` (a rerun skips the simulator); the models,
 descriptors and results are always recomputed, so a change of volpose's defaults shows at once.
-Every file is written atomically. ``--quick`` is a small run (one dance, one test subject, small
-images, coarse voxels, short fits, tiny ablations). docs/results.md holds the figures of
-recent runs.
+Every file is written atomically. ``--quick`` is a small run (one dev and one test protocol, one
+test subject each, small images, coarse voxels, short fits, tiny ablations). docs/results.md
+holds the figures of recent runs.
 
 Example
 -------
@@ -49,9 +56,11 @@ from typing import Any
 from benchmarks._context import Context, load_average, machine_info
 from benchmarks._report import write_json
 from carve.files import atomic_text
+from tracker.demo import Dance
 
 __all__ = ["SUITES", "BenchSettings", "BenchResult", "full_settings", "quick_settings",
-           "run_bench", "add_arguments", "run_from_args", "main"]
+           "run_bench", "add_arguments", "run_from_args", "main", "SALSA_LEADS", "MODERN",
+           "MACARENA"]
 
 
 def _accuracy(ctx: Context, settings: BenchSettings) -> dict:
@@ -66,10 +75,17 @@ def _ablations(ctx: Context, settings: BenchSettings) -> dict:
     return run_ablations(ctx, settings)
 
 
+def _segmentation(ctx: Context, settings: BenchSettings) -> dict:
+    from benchmarks.segmentation import run
+
+    return run(quick=settings.label == "quick", log=ctx.log)
+
+
 #: Suite name -> (runner, one-line description).
 SUITES: dict[str, tuple[Callable[[Context, Any], dict], str]] = {
     "accuracy": (_accuracy, "every method on the train/test protocol"),
     "ablations": (_ablations, "particles, descriptor resolution, latent dimension (+ plots)"),
+    "segmentation": (_segmentation, "videos -> silhouettes -> hull: decoding, both methods"),
 }
 
 
@@ -124,9 +140,11 @@ class BenchSettings:
         return {"label": self.label, "width": self.width, "height": self.height,
                 "voxel": self.voxel, "max_iters": self.max_iters,
                 "tracker_runs": self.tracker_runs,
-                "protocols": [{"name": p.name, "noise": p.noise,
+                "protocols": [{"name": p.name, "split": p.split, "noise": p.noise,
                                "train_noise": p.train_noise or p.noise,
-                               "dance": dance(p.dance)} for p in self.protocols],
+                               "dance": dance(p.dance),
+                               "more_train": [[t, list(f)] for t, f in p.more_train]}
+                              for p in self.protocols],
                 "ablation": {"dance": dance(a.dance), "particles": list(a.particles),
                              "bins": [list(b) for b in a.bins],
                              "latent_dims": list(a.latent_dims), "max_iters": a.max_iters,
@@ -139,12 +157,30 @@ def _highest_noise() -> str:
     return list(studio.NOISE_LEVELS)[-1]
 
 
+#: The held-out test protocols' dances (their takes: ``benchmarks/data/mocap``): salsa trained on
+#: the lead's three takes, tested on the follow's take with its deep dip; subject 05's modern
+#: dance, three takes -> a fourth; the Macarena's first half -> its second half.
+SALSA_LEADS = Dance("salsa-leads", "60_04.amc", (0, 350), "average", "kimono",
+                    "61_11.amc", (700, 1000), (("tall", "kimono"), ("petite", "skirt"),
+                                               ("broad", "kimono")))
+SALSA_LEADS_MORE = (("60_01.amc", (0, 350)), ("60_10.amc", (0, 350)))
+MODERN = Dance("modern", "05_02.amc", (0, 280), "average", "skirt",
+               "05_13.amc", (0, 270), (("tall", "skirt"), ("petite", "kimono"),
+                                       ("broad", "skirt")))
+MODERN_MORE = (("05_06.amc", (0, 220)), ("05_10.amc", (0, 200)))
+MACARENA = Dance("macarena", "143_35.amc", (0, 160), "average", "kimono",
+                 "143_35.amc", (160, 320), (("tall", "kimono"), ("petite", "skirt"),
+                                            ("broad", "kimono")))
+
+
 def full_settings() -> BenchSettings:
-    """The full run: ``tracker.demo``'s two dances (350 training, 300 test frames, three test
-    subjects each); chicken trained and tested in tight clothing (one test subject); the
-    chicken model tested at the highest noise level (one test subject); images at half the
-    studio's size (512 x 384) and 2 cm voxels, GPDM budget 150; each tracker run with 5
-    random keys; ablations on a 150-frame chicken window and one test subject."""
+    """The full run. Dev protocols (settings are chosen on them): ``tracker.demo``'s two
+    dances (350 training, 300 test frames, three test subjects each); chicken trained and
+    tested in tight clothing (one test subject); the chicken model tested at the highest noise
+    level (one test subject). Test protocols (held out, reported apart): :data:`SALSA_LEADS`,
+    :data:`MODERN`, :data:`MACARENA`, three test subjects each. Images at half the studio's
+    size (512 x 384) and 2 cm voxels, GPDM budget 150; each tracker run with 5 random keys;
+    ablations on a 150-frame chicken window and one test subject."""
     from benchmarks.ablations import AblationSettings
     from benchmarks.accuracy import Protocol
     from tracker.demo import CHICKEN, SALSA
@@ -155,7 +191,11 @@ def full_settings() -> BenchSettings:
     return BenchSettings(
         protocols=(Protocol("chicken", CHICKEN), Protocol("salsa", SALSA),
                    Protocol("chicken-tight", tight),
-                   Protocol(f"chicken-noise-{high}", noisy, noise=high, train_noise="none")),
+                   Protocol(f"chicken-noise-{high}", noisy, noise=high, train_noise="none"),
+                   Protocol("salsa-leads", SALSA_LEADS, split="test",
+                            more_train=SALSA_LEADS_MORE),
+                   Protocol("modern", MODERN, split="test", more_train=MODERN_MORE),
+                   Protocol("macarena", MACARENA, split="test")),
         ablation=AblationSettings(
             dance=replace(CHICKEN, train_frames=(0, 150), tests=CHICKEN.tests[:1]),
             particles=(25, 50, 100, 200, 800),
@@ -165,17 +205,22 @@ def full_settings() -> BenchSettings:
 
 
 def quick_settings() -> BenchSettings:
-    """A small run: chicken only, 60 training and 40 test frames (one subject), 320 x 240
-    images, 3.5 cm voxels, 30 GPDM evaluations, trackers run with 2 keys, ablations of one
-    alternative value each."""
+    """A small run: the chicken dance (dev: 60 training and 40 test frames, one subject) and
+    the Macarena (test: trained on two 30-frame windows of its first half, tested on 30 frames
+    of the second), 320 x 240 images, 3.5 cm voxels, 30 GPDM evaluations, trackers run with 2
+    keys, ablations of one alternative value each."""
     from benchmarks.ablations import AblationSettings
     from benchmarks.accuracy import Protocol
     from tracker.demo import CHICKEN
 
     dance = replace(CHICKEN, train_frames=(40, 100), test_frames=(50, 90),
                     tests=CHICKEN.tests[:1])
+    macarena = replace(MACARENA, train_frames=(20, 50), test_frames=(200, 230),
+                       tests=MACARENA.tests[:1])
     return BenchSettings(
-        protocols=(Protocol("chicken", dance),),
+        protocols=(Protocol("chicken", dance),
+                   Protocol("macarena", macarena, split="test",
+                            more_train=(("143_35.amc", (80, 110)),))),
         # (10, 8, 2) has the default's 160 features: the fits reuse their compiled programs.
         ablation=AblationSettings(dance=dance, particles=(50,), bins=((10, 8, 2),),
                                   latent_dims=(3,), max_iters=30, augment=0),
@@ -301,6 +346,10 @@ def _suite_markdown(name: str, doc: dict) -> str:
         from benchmarks.accuracy import accuracy_tables
 
         return accuracy_tables(doc)
+    if name == "segmentation":
+        from benchmarks.segmentation import tables
+
+        return tables(doc)
     from benchmarks.ablations import ablation_tables
 
     text = ablation_tables(doc)

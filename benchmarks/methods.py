@@ -34,6 +34,7 @@ program (same shapes and static settings as an earlier call in the run).
 from __future__ import annotations
 
 import inspect
+import os
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -62,7 +63,7 @@ __all__ = [
     "training_poses",
     "evaluate_run",
     "mean_pose_rows",
-    "oracle_rms",
+    "floors",
 ]
 
 TRACKERS = ("seed", "volpose")
@@ -290,15 +291,21 @@ def _params_dict(params: TrackingParams) -> dict:
 # Per-frame methods
 
 
-def training_poses(model, train_capture, *, progress: bool = False) -> tuple[np.ndarray,
-                                                                              np.ndarray]:
+def training_poses(model, train_captures, *, progress: bool = False) -> tuple[np.ndarray,
+                                                                               np.ndarray]:
     """The training descriptors and poses, row for row as the model saw them.
 
     The descriptors are the model's back-mapping inputs of the training frames (not those of
     augmentation bodies, if volpose's training adds any). When every training frame had a usable
-    hull (one training sequence as long as the capture) the poses are the capture's; else
-    :func:`tracker.training.training_data` finds the usable runs again (what
+    hull (one training sequence per capture, as long as the capture) the poses are the
+    captures'; else :func:`tracker.training.training_data` finds the usable runs again (what
     :func:`tracker.training.train` fits) and its descriptors are checked against the model's.
+
+    Parameters
+    ----------
+    model : gpdm_jax.model.Model
+    train_captures : path or sequence of paths
+        The captures the model was trained on, in training order.
 
     Returns
     -------
@@ -311,25 +318,30 @@ def training_poses(model, train_capture, *, progress: bool = False) -> tuple[np.
     from tracker.settings import settings_of
     from tracker.training import training_data
 
+    captures = ([train_captures] if isinstance(train_captures, str | os.PathLike)
+                else list(train_captures))
     # The back-mapping GP's inputs are the training frames, then any augmentation bodies'
     # descriptors (volpose's own training trick): the baselines get the frames only.
     train_V = np.asarray(model.backmap.X)[:len(np.asarray(model.gpdm.latent))]
-    truth = open_capture(train_capture).ground_truth()
-    if truth is not None and model.metadata.get("training", {}).get("sequences") == [
-            truth.n_frames]:
-        # Every frame had a usable hull: the rows are the capture's frames in order.
-        return train_V, mocap.pose_vector(truth)
+    truths = [open_capture(c).ground_truth() for c in captures]
+    if all(t is not None for t in truths) and model.metadata.get("training", {}).get(
+            "sequences") == [t.n_frames for t in truths]:
+        # Every frame had a usable hull: the rows are the captures' frames in order.
+        return train_V, np.concatenate([mocap.pose_vector(t) for t in truths])
     settings = settings_of(model)
-    data = training_data(train_capture, carving=settings.carving,
-                         descriptor=settings.descriptor, progress=progress)
-    # (training_data augments only when asked to: these are the capture's own frames.)
-    segs = data.segments()
-    V = np.concatenate([data.descriptors[a:b] for a, b in segs])
-    A = np.concatenate([data.poses[a:b] for a, b in segs])
+    V, A = [], []
+    for c in captures:
+        data = training_data(c, carving=settings.carving, descriptor=settings.descriptor,
+                             progress=progress)
+        # (training_data augments only when asked to: these are the capture's own frames.)
+        for a, b in data.segments():
+            V.append(data.descriptors[a:b])
+            A.append(data.poses[a:b])
+    V, A = np.concatenate(V), np.concatenate(A)
     if V.shape != train_V.shape or not np.allclose(V, train_V, atol=1e-6):
-        raise ValueError(f"{train_capture}: its descriptors are not the model's training "
-                         "descriptors (was the model trained on this capture with these "
-                         "settings?)")
+        raise ValueError(f"{', '.join(map(str, captures))}: their descriptors are not the "
+                         "model's training descriptors (was the model trained on these "
+                         "captures with these settings?)")
     return train_V, A
 
 
@@ -499,22 +511,32 @@ def evaluate_run(run: MethodRun, model, tests) -> list:
     return out
 
 
-def mean_pose_rows(train_truth, tests) -> list:
+def mean_pose_rows(train_truths, tests) -> list:
     """The mean-pose baseline (:func:`tracker.baselines.mean_pose_baseline`) of each test set."""
     from tracker.baselines import mean_pose_baseline
 
-    return [mean_pose_baseline(train_truth, t.truth) for t in tests]
+    return [mean_pose_baseline(train_truths, t.truth) for t in tests]
 
 
-def oracle_rms(train_truth, test_truth) -> float:
-    """The oracle: RMS error (degrees) of the training pose nearest to each true test pose
-    (:func:`tracker.baselines.nearest_training_pose_rms`)."""
-    from tracker.baselines import nearest_training_pose_rms
+def floors(train_truths, test_truth) -> dict[str, float]:
+    """The oracle floors of a test capture (:func:`tracker.baselines.floors_of`), degrees."""
+    from tracker.baselines import floors_of
 
-    return nearest_training_pose_rms(train_truth, test_truth)
+    return floors_of(train_truths, test_truth).to_dict()
 
 
 def summary(evaluation) -> dict[str, Any]:
-    """The four headline metrics of an evaluation, as floats."""
-    return {"rms_deg": float(evaluation.rms_deg), "geodesic_deg": float(evaluation.geodesic_deg),
-            "mpjpe_mm": float(evaluation.mpjpe_mm), "heading_deg": float(evaluation.heading_deg)}
+    """The metrics of an evaluation a bench row keeps, as floats: the four headline metrics,
+    MPJPE with the root orientation included and aligned, the share of frames turned round
+    (percent), the RMS without the unseen wrist twists, and each limb group's RMS."""
+    import mocap
+
+    out = {"rms_deg": float(evaluation.rms_deg), "geodesic_deg": float(evaluation.geodesic_deg),
+           "mpjpe_mm": float(evaluation.mpjpe_mm), "heading_deg": float(evaluation.heading_deg),
+           "mpjpe_root_mm": float(evaluation.mpjpe_root_mm),
+           "mpjpe_pose_mm": float(evaluation.mpjpe_pose_mm),
+           "turned_pct": 100.0 * float(evaluation.turned_share),
+           "rms_seen_deg": float(evaluation.rms_seen_deg)}
+    for g, v in zip(mocap.LIMB_GROUPS, evaluation.rms_per_group, strict=True):
+        out[f"rms_{g}_deg"] = float(v)
+    return out

@@ -27,6 +27,9 @@ __all__ = [
     "EVALUATED_JOINTS",
     "POSE_DOFS",
     "POSE_CHANNELS",
+    "LIMB_GROUPS",
+    "UNSEEN_CHANNELS",
+    "channel_indices",
     "CGSPEED_NAMES",
     "joint_indices",
     "pose_vector",
@@ -63,6 +66,44 @@ EVALUATED_JOINTS: tuple[str, ...] = tuple(POSE_DOFS)
 
 #: The 40 pose-vector channels, ``"bone.dof"``.
 POSE_CHANNELS: tuple[str, ...] = tuple(f"{b}.{d}" for b, dofs in POSE_DOFS.items() for d in dofs)
+
+#: The evaluated joints in five limb groups (spine and head, each arm, each leg): the units
+#: the evaluation breaks errors down by and the pose regression picks poses for.
+LIMB_GROUPS: dict[str, tuple[str, ...]] = {
+    "spine+head": ("lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head"),
+    "left arm": ("lhumerus", "lradius", "lwrist"),
+    "right arm": ("rhumerus", "rradius", "rwrist"),
+    "left leg": ("lfemur", "ltibia", "lfoot"),
+    "right leg": ("rfemur", "rtibia", "rfoot"),
+}
+
+#: Channels a visual hull cannot show: the forearm's twist about its own axis turns a
+#: near-cylinder in place. They stay in the headline 40-channel metric and are also reported
+#: apart (``Evaluation.rms_seen_deg`` leaves them out).
+UNSEEN_CHANNELS: tuple[str, ...] = ("lwrist.ry", "rwrist.ry")
+
+
+def channel_indices(joints: Sequence[str]) -> np.ndarray:
+    """Columns of the pose vector (``POSE_CHANNELS`` order) that belong to ``joints``.
+
+    Parameters
+    ----------
+    joints : sequence of str
+        Evaluated joints (keys of ``POSE_DOFS``), e.g. a value of ``LIMB_GROUPS``.
+
+    Returns
+    -------
+    (n,) int64
+        Increasing column indices.
+    """
+    unknown = [j for j in joints if j not in POSE_DOFS]
+    if unknown:
+        raise KeyError(f"not evaluated joints: {', '.join(unknown)}; choose from "
+                       f"{', '.join(POSE_DOFS)}")
+    wanted = set(joints)
+    return np.array([k for k, c in enumerate(POSE_CHANNELS) if c.split(".")[0] in wanted],
+                    dtype=np.int64)
+
 
 #: CMU ASF bone name -> cgspeed BVH joint name(s) (mocap/data/README.md).
 CGSPEED_NAMES: dict[str, tuple[str, ...]] = {

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import mocap
 from benchmarks.methods import METHODS
 from tracker.cli import main
 
@@ -68,9 +69,32 @@ def test_quick_bench_runs_every_method_and_writes_reports(quick_run) -> None:
 def test_quick_bench_volpose_beats_the_mean_pose(quick_run) -> None:
     out, _ = quick_run
     rows = json.loads((out / "accuracy.json").read_text())["rows"]
-    for subject in {r["subject"] for r in rows}:
-        by = {r["method"]: r for r in rows if r["subject"] == subject}
+    dev = [r for r in rows if r["split"] == "dev"]  # a claim for the held-out split is a result
+    for subject in {r["subject"] for r in dev}:
+        by = {r["method"]: r for r in dev if r["subject"] == subject}
         assert by["volpose"]["rms_deg"] < by["mean pose"]["rms_deg"]
+
+
+@pytest.mark.slow
+def test_quick_bench_reports_the_splits_and_the_floors(quick_run) -> None:
+    out, _ = quick_run
+    acc = json.loads((out / "accuracy.json").read_text())
+    splits = {p["name"]: p["split"] for p in acc["protocols"]}
+    assert splits == {"chicken": "dev", "macarena": "test"}
+    macarena = next(p for p in acc["protocols"] if p["name"] == "macarena")
+    assert len(macarena["train_takes"]) == 2  # trained on two captures
+    for name in splits:
+        by = {r["method"]: r for r in acc["rows"] if r["protocol"] == name}
+        # finer oracles choose from more combinations: never worse
+        assert (by["oracle, per limb"]["rms_deg"] <= by["oracle, halves"]["rms_deg"]
+                <= by["oracle"]["rms_deg"])
+        for method in ("volpose", "seed", "mean pose"):
+            r = by[method]
+            assert 0.0 <= r["turned_pct"] <= 100.0 and r["mpjpe_root_mm"] >= 0.0
+            assert all(r[f"rms_{g}_deg"] >= 0.0 for g in mocap.LIMB_GROUPS)
+    text = (out / "accuracy.md").read_text()
+    assert "dev protocols (settings are chosen on these)" in text
+    assert "test protocols (held out" in text and "| volpose / mean pose |" in text
 
 
 def test_interleaved_times_take_turns() -> None:

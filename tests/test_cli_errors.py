@@ -369,6 +369,26 @@ def test_train_creates_missing_folders_and_reports_the_budget(trained) -> None:
 
 
 @pytest.mark.slow
+def test_train_on_two_captures(truth_capture, tmp_path) -> None:
+    """``volpose train CAP1 CAP2``: one model, the captures' frames as two sequences (no
+    dynamics step across them), in the order given."""
+    import mocap
+    from gpdm_jax.model import Model
+    from studio.synth import synthesize
+
+    other = tmp_path / "other"
+    synthesize(mocap.shipped("18_15.amc"), other, frames=(80, 89), seed=0, progress=False,
+               width=160, height=120)
+    out = tmp_path / "m.npz"
+    proc = volpose("train", str(truth_capture), str(other), "--out", str(out), "--voxel",
+                   "0.05", "--augment", "0", "--evaluations", "6", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    training = Model.load(out).metadata["training"]
+    assert training["sequences"] == [12, 9]
+    assert training["captures"] == [str(truth_capture), str(other)]
+
+
+@pytest.mark.slow
 def test_iterations_is_a_deprecated_alias(truth_capture, tmp_path) -> None:
     out = tmp_path / "m.npz"
     proc = volpose("train", str(truth_capture), "--out", str(out), "--voxel", "0.05",

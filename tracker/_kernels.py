@@ -37,6 +37,7 @@ __all__ = [
     "variance_gp",
     "gp_variance",
     "standard_normal",
+    "local_linear",
 ]
 
 
@@ -446,3 +447,40 @@ def standard_normal(key, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Array
     turn = jnp.asarray(2.0 * math.pi, dtype) * u2
     z = jnp.concatenate([radius * jnp.cos(turn), radius * jnp.sin(turn)])
     return z[:size].reshape(shape)
+
+
+def local_linear(v, d2, rows, targets, k: int, ridge: float):
+    """A weighted ridge regression of ``targets`` on ``rows`` around ``v``, evaluated at ``v``.
+
+    Over the ``k`` rows nearest to ``v`` (``d2``: squared distances of every row), weights
+    ``w_i = exp(-d2_i / median(d2))`` (normalised); the fit ``y = b + (x - v) . beta``, intercept
+    free, ``beta`` penalised by ``ridge (1 + sum_i w_i |x_i - v|^2) / (D + 1)``; the prediction
+    is ``b``. Solved in the dual (a ``(k, k)`` system), in float64.
+
+    Parameters
+    ----------
+    v : (D,) float
+    d2 : (N,) float
+    rows : (N, D) float
+    targets : (N, m) float
+    k : int
+        Static; at most ``N``.
+    ridge : float
+
+    Returns
+    -------
+    (m,) float64
+    """
+    f64 = jnp.float64
+    neg, idx = jax.lax.top_k(-d2, k)
+    dk = jnp.maximum(-neg, 0.0).astype(f64)
+    w = jnp.exp(-dk / (jnp.median(dk) + jnp.finfo(f64).tiny))
+    w = w / jnp.sum(w)
+    X = jnp.take(rows, idx, axis=0).astype(f64) - v.astype(f64)[None, :]
+    Y = jnp.take(targets, idx, axis=0).astype(f64)
+    xb, yb = w @ X, w @ Y
+    Xc, Yc = X - xb[None, :], Y - yb[None, :]
+    lam = ridge * (1.0 + w @ jnp.sum(X * X, axis=1)) / (X.shape[1] + 1)
+    gram = (w[:, None] * Xc) @ Xc.T + lam * jnp.eye(k, dtype=f64)
+    beta = Xc.T @ jnp.linalg.solve(gram, w[:, None] * Yc)
+    return yb - xb @ beta

@@ -364,7 +364,7 @@ def _n(frames: tuple[int, int]) -> int:
 def _track_subject(run: _Run, dance: Dance, subject: str, clothing: str, tracker,
                    capture_dir: Path, train_truth, *, keep_descriptors: bool):
     from carve.capture import open_capture
-    from tracker.baselines import mean_pose_baseline, nearest_training_pose_rms
+    from tracker.baselines import floors_of, mean_pose_baseline
     from tracker.evaluation import evaluate, write_metrics_json
     from tracker.live import track_capture
     from tracker.output import estimates_to_motion, write_estimate, write_frames_json
@@ -388,19 +388,20 @@ def _track_subject(run: _Run, dance: Dance, subject: str, clothing: str, tracker
             "reinitialised": np.flatnonzero(track.reinitialised).tolist()})
         motion = estimates_to_motion(est, truth.skeleton, fps=capture.fps)
         evaluation = evaluate(motion.replace(source=str(folder / "estimate.bvh")), truth)
-        write_metrics_json(evaluation, folder / "metrics.json")
         baseline = mean_pose_baseline(train_truth, truth)
-        oracle = nearest_training_pose_rms(train_truth, truth)
+        floors = floors_of([train_truth], truth)
+        write_metrics_json(evaluation, folder / "metrics.json", floors=floors)
     result = SubjectResult(
         dance=dance.name, subject=subject, clothing=clothing, n_frames=capture.n_frames,
-        evaluation=evaluation, baseline=baseline, oracle_rms_deg=oracle,
+        evaluation=evaluation, baseline=baseline, floors=floors,
         timings=dict(track.timings),
         n_estimated=est.n_estimated, n_reinitialised=int(np.sum(track.reinitialised)),
         directory=folder)
     clock.log(f"[demo] {dance.name}/{subject}: RMS {evaluation.rms_deg:.2f} deg (mean pose "
               f"{baseline.rms_deg:.2f} deg, ratio {result.ratio:.2f}; nearest training pose "
-              f"{oracle:.2f} deg), MPJPE {evaluation.mpjpe_mm:.1f} mm, heading "
-              f"{evaluation.heading_deg:.1f} deg")
+              f"{floors.nearest:.2f} deg), MPJPE {evaluation.mpjpe_mm:.1f} mm, heading "
+              f"{evaluation.heading_deg:.1f} deg ({100 * evaluation.turned_share:.0f}% turned "
+              "round)")
     return result, track
 
 

@@ -21,9 +21,14 @@
   at the truth's position and heading but with the estimate's tilt), so it measures the posture,
   not the subject's bone lengths, where the body stands or which way it faces (the heading is
   scored apart). ``mpjpe_pose_mm`` aligns the whole root rotation (tilt too): the error of the
-  40 channels alone.
+  40 channels alone. ``mpjpe_root_mm`` aligns the translation only: the estimate's own root
+  orientation (heading and tilt) included, what a user placing the skeleton in the scene sees.
 - **Heading error** (degrees): the absolute wrapped difference of the root headings
-  (``mocap.root_trajectory``).
+  (``mocap.root_trajectory``), and the share of frames more than 90 degrees off (tracked turned
+  round).
+- **Limb groups**: the RMS error of each group of ``mocap.LIMB_GROUPS`` (spine and head, each
+  arm, each leg; RMS over the group's channels and all frames), and the RMS over the channels a
+  hull can show (``rms_seen_deg``: the 40 less ``mocap.UNSEEN_CHANNELS``, the wrist twists).
 
 Skeletons may differ (an estimate on the training subject's skeleton, the truth on the test
 subject's): angles and geodesics compare channel values. A motion that is not on a CMU ASF
@@ -49,14 +54,26 @@ from typing import Any
 import numpy as np
 
 import mocap
-from mocap import EVALUATED_JOINTS, POSE_CHANNELS, POSE_DOFS, MocapFormatError, Motion, Skeleton
+from mocap import (
+    EVALUATED_JOINTS,
+    LIMB_GROUPS,
+    POSE_CHANNELS,
+    POSE_DOFS,
+    UNSEEN_CHANNELS,
+    MocapFormatError,
+    Motion,
+    Skeleton,
+)
 from tracker.metrics import geodesic_error, heading_error, joint_angle_error, mpjpe, wrap_degrees
 
 __all__ = ["Evaluation", "evaluate", "evaluate_files", "read_estimate", "write_metrics_json",
-           "SAME_SKELETON_M"]
+           "SAME_SKELETON_M", "TURNED_DEG"]
 
 #: Rest joint positions closer than this (metres) count as the same skeleton (``same_skeleton``).
 SAME_SKELETON_M = 1e-3
+
+#: A frame whose heading is further off than this (degrees) was tracked turned round.
+TURNED_DEG = 90.0
 
 
 def _frozen(a) -> np.ndarray:
@@ -83,6 +100,10 @@ class Evaluation:
         ``POSE_CHANNELS`` order.
     rms_per_joint : (18,) float64
         ``EVALUATED_JOINTS`` order: RMS over the joint's channels and all frames.
+    rms_per_group : (5,) float64
+        ``mocap.LIMB_GROUPS`` order: RMS over the group's channels and all frames.
+    rms_seen_deg : float
+        Like ``rms_deg`` over the channels a hull can show (``mocap.UNSEEN_CHANNELS`` left out).
     geodesic_deg : float
         Mean over frames and joints of the local-rotation geodesic error.
     geodesic_per_frame : (n_frames,) float64
@@ -93,8 +114,12 @@ class Evaluation:
     mpjpe_per_joint : (18,) float64
     mpjpe_pose_mm : float
         Same with the whole root rotation aligned (only the 40 channels differ).
+    mpjpe_root_mm : float
+        Same with the translation aligned only: the estimate's root orientation included.
     heading_deg : float
         Mean absolute heading error.
+    turned_share : float
+        Share of frames (0-1) whose heading error exceeds ``TURNED_DEG``.
     heading_per_frame : (n_frames,) float64
     heading_estimate_deg, heading_truth_deg : (n_frames,) float64
         The headings themselves, wrapped to ``[-180, 180)``.
@@ -111,6 +136,8 @@ class Evaluation:
     rms_per_frame: np.ndarray
     rms_per_channel: np.ndarray
     rms_per_joint: np.ndarray
+    rms_per_group: np.ndarray
+    rms_seen_deg: float
     geodesic_deg: float
     geodesic_per_frame: np.ndarray
     geodesic_per_joint: np.ndarray
@@ -118,7 +145,9 @@ class Evaluation:
     mpjpe_per_frame: np.ndarray
     mpjpe_per_joint: np.ndarray
     mpjpe_pose_mm: float
+    mpjpe_root_mm: float
     heading_deg: float
+    turned_share: float
     heading_per_frame: np.ndarray
     heading_estimate_deg: np.ndarray
     heading_truth_deg: np.ndarray
@@ -127,7 +156,8 @@ class Evaluation:
     def __post_init__(self) -> None:
         n = int(self.n_frames)
         shapes = {"rms_per_frame": (n,), "rms_per_channel": (len(POSE_CHANNELS),),
-                  "rms_per_joint": (len(EVALUATED_JOINTS),), "geodesic_per_frame": (n,),
+                  "rms_per_joint": (len(EVALUATED_JOINTS),),
+                  "rms_per_group": (len(LIMB_GROUPS),), "geodesic_per_frame": (n,),
                   "geodesic_per_joint": (len(EVALUATED_JOINTS),), "mpjpe_per_frame": (n,),
                   "mpjpe_per_joint": (len(EVALUATED_JOINTS),), "heading_per_frame": (n,),
                   "heading_estimate_deg": (n,), "heading_truth_deg": (n,)}
@@ -152,6 +182,11 @@ class Evaluation:
         """The 40 evaluated channels (order of ``rms_per_channel``)."""
         return POSE_CHANNELS
 
+    @property
+    def groups(self) -> tuple[str, ...]:
+        """The five limb groups (order of ``rms_per_group``)."""
+        return tuple(LIMB_GROUPS)
+
     def summary(self) -> str:
         """A few lines: the four metrics (module docstring) and what was compared."""
         lines = [
@@ -159,12 +194,17 @@ class Evaluation:
             f"truth:    {self.truth_source or '(in memory)'} ({self.n_frames} frames at "
             f"{self.fps:g} fps{'' if self.same_skeleton else ', a different skeleton'})",
             f"mean RMS joint-angle error: {self.rms_deg:8.3f} deg  ({len(POSE_CHANNELS)} "
-            "channels, differences wrapped to [-180, 180))",
+            f"channels, differences wrapped to [-180, 180); {self.rms_seen_deg:.3f} without "
+            "the wrist twists)",
+            "  per limb group (deg):     " + ", ".join(
+                f"{g} {v:.2f}" for g, v in zip(LIMB_GROUPS, self.rms_per_group, strict=True)),
             f"mean geodesic error:        {self.geodesic_deg:8.3f} deg  "
             f"({len(EVALUATED_JOINTS)} joints, local rotations)",
             f"MPJPE, root aligned:        {self.mpjpe_mm:8.2f} mm   (translation and heading "
-            f"aligned; {self.mpjpe_pose_mm:.2f} mm with the root tilt aligned too)",
-            f"heading error:              {self.heading_deg:8.3f} deg",
+            f"aligned; {self.mpjpe_pose_mm:.2f} mm with the root tilt aligned too, "
+            f"{self.mpjpe_root_mm:.2f} mm with the estimate's root orientation)",
+            f"heading error:              {self.heading_deg:8.3f} deg  "
+            f"({100 * self.turned_share:.1f}% of frames over {TURNED_DEG:g} deg off)",
         ]
         return "\n".join(lines)
 
@@ -197,7 +237,12 @@ class Evaluation:
             "geodesic_deg": float(self.geodesic_deg),
             "mpjpe_mm": float(self.mpjpe_mm),
             "mpjpe_pose_mm": float(self.mpjpe_pose_mm),
+            "mpjpe_root_mm": float(self.mpjpe_root_mm),
             "heading_deg": float(self.heading_deg),
+            "turned_share": float(self.turned_share),
+            "rms_seen_deg": float(self.rms_seen_deg),
+            "per_group_rms_deg": {g: float(v) for g, v in zip(LIMB_GROUPS, self.rms_per_group,
+                                                              strict=True)},
             "per_joint": per_joint,
             "per_channel_rms_deg": {c: float(v) for c, v in zip(POSE_CHANNELS,
                                                                 self.rms_per_channel,
@@ -217,7 +262,12 @@ class Evaluation:
                             "channel values; root excluded",
                 "mpjpe": "18 evaluated joints on the truth's skeleton, root translation and "
                          "heading aligned (estimate's tilt kept)",
+                "mpjpe_pose": "the same with the whole root rotation aligned",
+                "mpjpe_root": "the same with the translation aligned only (estimate's heading "
+                              "and tilt)",
                 "heading": "absolute wrapped difference of the root yaw about +z",
+                "turned_share": f"share of frames with a heading error over {TURNED_DEG:g} deg",
+                "rms_seen": "rms over the channels less " + ", ".join(UNSEEN_CHANNELS),
             },
         }
 
@@ -286,6 +336,18 @@ def _per_joint_rms(per_channel: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def _per_group_rms(per_channel: np.ndarray) -> np.ndarray:
+    """RMS over each limb group's channels of the per-channel RMS."""
+    return np.array([np.sqrt(np.mean(per_channel[mocap.channel_indices(joints)] ** 2))
+                     for joints in LIMB_GROUPS.values()])
+
+
+def _seen_rms(angles_est: np.ndarray, angles_tru: np.ndarray) -> float:
+    """Mean over frames of the RMS over the channels less ``UNSEEN_CHANNELS``."""
+    seen = [k for k, c in enumerate(POSE_CHANNELS) if c not in UNSEEN_CHANNELS]
+    return joint_angle_error(angles_est[:, seen], angles_tru[:, seen]).mean
+
+
 def _positions(motion: Motion) -> np.ndarray:
     """``(n_frames, 19, 3)`` world positions: the root, then the 18 evaluated joints."""
     kin = mocap.forward_kinematics(motion)
@@ -348,6 +410,8 @@ def evaluate(estimate: Motion, truth: Motion, *, skeleton: Skeleton | None = Non
                  truth_positions, root=0)
     dist_pose = mpjpe(_positions(mocap.with_root(posed, pos_tru, heading_tru, tilt=tilt_tru)),
                       truth_positions, root=0)
+    dist_root = mpjpe(_positions(mocap.with_root(posed, pos_tru, heading_est, tilt=tilt_est)),
+                      truth_positions, root=0)
     head = heading_error(heading_est, heading_tru)
 
     return Evaluation(
@@ -359,6 +423,8 @@ def evaluate(estimate: Motion, truth: Motion, *, skeleton: Skeleton | None = Non
         rms_per_frame=angle.per_frame,
         rms_per_channel=angle.per_channel,
         rms_per_joint=_per_joint_rms(angle.per_channel),
+        rms_per_group=_per_group_rms(angle.per_channel),
+        rms_seen_deg=_seen_rms(angles_est, angles_tru),
         geodesic_deg=geo.mean,
         geodesic_per_frame=geo.per_frame,
         geodesic_per_joint=geo.per_joint,
@@ -366,7 +432,9 @@ def evaluate(estimate: Motion, truth: Motion, *, skeleton: Skeleton | None = Non
         mpjpe_per_frame=dist.per_frame,
         mpjpe_per_joint=dist.per_joint[1:],  # drop the root (0 by alignment)
         mpjpe_pose_mm=dist_pose.mean,
+        mpjpe_root_mm=dist_root.mean,
         heading_deg=head.mean,
+        turned_share=float(np.mean(head.per_frame > TURNED_DEG)),
         heading_per_frame=head.per_frame,
         heading_estimate_deg=wrap_degrees(np.rad2deg(heading_est)),
         heading_truth_deg=wrap_degrees(np.rad2deg(heading_tru)),
@@ -442,13 +510,16 @@ def evaluate_files(estimate_path: str | os.PathLike, capture_path: str | os.Path
     return evaluate(estimate, truth, skeleton=reference)
 
 
-def write_metrics_json(evaluation: Evaluation, path: str | os.PathLike) -> Path:
+def write_metrics_json(evaluation: Evaluation, path: str | os.PathLike, *,
+                       floors: Any = None) -> Path:
     """Write :meth:`Evaluation.to_dict` as JSON, atomically (``volpose eval --json``).
 
     Parameters
     ----------
     evaluation : Evaluation
     path : path-like
+    floors : tracker.baselines.PoseFloors, optional
+        Written under ``"floors"`` (degrees) when given.
 
     Returns
     -------
@@ -456,4 +527,7 @@ def write_metrics_json(evaluation: Evaluation, path: str | os.PathLike) -> Path:
     """
     from carve.files import atomic_text
 
-    return atomic_text(path, json.dumps(evaluation.to_dict(), indent=1, allow_nan=False) + "\n")
+    doc = evaluation.to_dict()
+    if floors is not None:
+        doc["floors"] = floors.to_dict()
+    return atomic_text(path, json.dumps(doc, indent=1, allow_nan=False) + "\n")

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["TrainingParams", "TrackingParams", "OPTIMISERS", "HEADING_TERMS", "BACK_MAPPINGS",
-           "POSE_ESTIMATES"]
+           "POSE_ESTIMATES", "NEIGHBOUR_POSE_FITS"]
 
 #: GPDM optimisers (:func:`gpdm_jax._optim.make_solver`).
 OPTIMISERS = ("lbfgs", "bfgs", "cg", "gd")
@@ -27,6 +27,8 @@ HEADING_TERMS = ("nearest", "variance")
 BACK_MAPPINGS = ("neighbours", "gp")
 #: How the particle cloud becomes a pose (:mod:`tracker.pose`).
 POSE_ESTIMATES = ("particles", "mean")
+#: How the soft neighbours' rows become a pose latent (:mod:`tracker.volume_model`).
+NEIGHBOUR_POSE_FITS = ("local_linear", "mean")
 
 
 def _whole(value, low: int | None = None) -> bool:
@@ -159,6 +161,16 @@ class TrackingParams:
     neighbour_pose_weight : float
         ``"neighbours"`` only: weight of the soft neighbours' pose latent in the output pose,
         against the particles' (default 0.5; 0: the particles' alone).
+    neighbour_pose_fit : {"local_linear", "mean"}
+        How the neighbours' pose latent is made: a weighted ridge regression of the pose latent
+        on the descriptor over the ``local_linear_k`` nearest training rows, evaluated at the
+        turned descriptor (default: it follows the descriptor's differences from its
+        neighbours, so it can leave their convex hull), or the soft neighbours' weighted mean.
+    local_linear_k : int
+        Rows of the local regression (default 30).
+    local_linear_ridge : float
+        Its ridge, relative to the rows' weighted squared distances from the descriptor
+        (default 0.003).
     """
 
     n_particles: int = 120
@@ -182,6 +194,9 @@ class TrackingParams:
     pose_samples: int | None = 50
     gp_tolerance: float | None = 0.01
     neighbour_pose_weight: float = 0.5
+    neighbour_pose_fit: str = "local_linear"
+    local_linear_k: int = 30
+    local_linear_ridge: float = 3e-3
 
     def __post_init__(self) -> None:
         _check("TrackingParams", [
@@ -225,6 +240,12 @@ class TrackingParams:
              "gp_tolerance must be None or positive", self.gp_tolerance),
             (_real(self.neighbour_pose_weight) and 0.0 <= self.neighbour_pose_weight <= 1.0,
              "neighbour_pose_weight must be in [0, 1]", self.neighbour_pose_weight),
+            (self.neighbour_pose_fit in NEIGHBOUR_POSE_FITS,
+             f"neighbour_pose_fit must be one of {NEIGHBOUR_POSE_FITS}", self.neighbour_pose_fit),
+            (_whole(self.local_linear_k, 2), "local_linear_k must be a whole number >= 2",
+             self.local_linear_k),
+            (_real(self.local_linear_ridge) and self.local_linear_ridge > 0,
+             "local_linear_ridge must be positive", self.local_linear_ridge),
         ])
         object.__setattr__(self, "front_back", bool(self.front_back))
 

@@ -6,7 +6,10 @@ through the inverse pose PCA to ``(cos, sin)`` features and ``atan2`` to joint a
 ``"particles"`` the pose latent is the weighted mean of the particles' (the posterior mean of
 the pose: when the cloud spans latent points of different poses, their mean pose is the
 better guess than the pose of their mean), and with :attr:`TrackingParams.neighbour_pose`
-it is blended with the soft neighbours' pose latent of the chosen heading candidate.
+it is blended with the neighbours' pose latent of the chosen heading candidate: by default a
+local linear fit of the pose latent on the descriptor over the nearest training rows, evaluated
+at the turned descriptor (:func:`tracker._kernels.local_linear`), so that a volume between or
+beyond its neighbours gets a pose between or beyond theirs.
 """
 
 from __future__ import annotations

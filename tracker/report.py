@@ -20,7 +20,7 @@ import numpy as np
 from carve.files import atomic_text
 from tracker.output import jsonable
 
-__all__ = ["SubjectResult", "results_table", "write_report", "SEED_RMS_DEG"]
+__all__ = ["SubjectResult", "results_table", "limbs_table", "write_report", "SEED_RMS_DEG"]
 
 #: The seed's reported mean RMS joint-angle errors (degrees) on its two dances (real captures of
 #: other performers: not the same data, so not comparable number for number).
@@ -40,8 +40,8 @@ class SubjectResult:
     baseline : tracker.evaluation.Evaluation
         The mean training pose against the ground truth
         (:func:`tracker.baselines.mean_pose_baseline`).
-    oracle_rms_deg : float
-        :func:`tracker.baselines.nearest_training_pose_rms` (degrees).
+    floors : tracker.baselines.PoseFloors
+        The oracle floors of this capture against the training poses (degrees).
     timings : dict
         :attr:`tracker.live.TrackResult.timings` (median ms and frames/s per stage).
     n_estimated : int
@@ -57,11 +57,16 @@ class SubjectResult:
     n_frames: int
     evaluation: Any
     baseline: Any
-    oracle_rms_deg: float
+    floors: Any
     timings: dict
     n_estimated: int
     n_reinitialised: int
     directory: Path
+
+    @property
+    def oracle_rms_deg(self) -> float:
+        """The whole-pose nearest-training-pose oracle (degrees)."""
+        return float(self.floors.nearest)
 
     @property
     def ratio(self) -> float:
@@ -78,9 +83,15 @@ class SubjectResult:
             "n_reinitialised": self.n_reinitialised,
             "rms_deg": float(ev.rms_deg), "geodesic_deg": float(ev.geodesic_deg),
             "mpjpe_mm": float(ev.mpjpe_mm), "heading_deg": float(ev.heading_deg),
+            "mpjpe_root_mm": float(ev.mpjpe_root_mm), "mpjpe_pose_mm": float(ev.mpjpe_pose_mm),
+            "turned_pct": 100.0 * float(ev.turned_share), "rms_seen_deg": float(ev.rms_seen_deg),
+            "per_group_rms_deg": {g: float(v) for g, v in zip(ev.groups, ev.rms_per_group,
+                                                              strict=True)},
             "baseline_rms_deg": float(bl.rms_deg), "baseline_mpjpe_mm": float(bl.mpjpe_mm),
+            "baseline_mpjpe_root_mm": float(bl.mpjpe_root_mm),
             "ratio_to_baseline": self.ratio,
-            "nearest_training_pose_rms_deg": float(self.oracle_rms_deg),
+            "nearest_training_pose_rms_deg": self.oracle_rms_deg,
+            "floors_deg": self.floors.to_dict(),
             "tracking_fps": float(self.timings.get("track_fps", float("nan"))),
             "end_to_end_fps": float(self.timings.get("end_to_end_fps", float("nan"))),
             "wall_fps": float(self.timings.get("wall_fps", float("nan"))),
@@ -99,7 +110,9 @@ _COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("ratio", "ratio_to_baseline", 2),
     ("nearest training pose (deg)", "nearest_training_pose_rms_deg", 2),
     ("MPJPE (mm)", "mpjpe_mm", 1),
+    ("MPJPE with root orientation (mm)", "mpjpe_root_mm", 1),
     ("heading (deg)", "heading_deg", 1),
+    ("turned > 90 deg (%)", "turned_pct", 1),
     ("tracking fps", "tracking_fps", 0),
     ("end-to-end fps (wall)", "wall_fps", 1),
 )
@@ -144,6 +157,36 @@ def results_table(results: Sequence[SubjectResult]) -> str:
     return "\n".join(rows)
 
 
+def limbs_table(results: Sequence[SubjectResult]) -> str:
+    """Where the error is (markdown): per test capture the RMS of each limb group, the RMS
+    without the unseen wrist twists, and the oracle floors beside the tracker's RMS.
+
+    Parameters
+    ----------
+    results : sequence of SubjectResult
+
+    Returns
+    -------
+    str
+    """
+    import mocap
+
+    groups = list(mocap.LIMB_GROUPS)
+    floors = (("mean pose", "mean_pose"), ("nearest", "nearest"),
+              ("nearest, halves", "nearest_halves"), ("nearest, per limb", "nearest_limbs"),
+              ("nearest, wrists given", "nearest_seen"))
+    head = ["dance", "subject", *(f"{g} (deg)" for g in groups), "without wrist twists",
+            "RMS", *(f"floor: {label}" for label, _ in floors)]
+    rows = ["| " + " | ".join(head) + " |", "|---|---|" + "---:|" * (len(head) - 2)]
+    for r in results:
+        ev = r.evaluation
+        cells = [r.dance, r.subject, *(f"{v:.2f}" for v in ev.rms_per_group),
+                 f"{ev.rms_seen_deg:.2f}", f"**{ev.rms_deg:.2f}**",
+                 *(f"{getattr(r.floors, key):.2f}" for _, key in floors)]
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 _NOTES = [
     "- **RMS**: mean over frames of the RMS joint-angle error over the 40 evaluated "
     "channels (wrapped to [-180, 180)), the seed's headline metric. **MPJPE**: 18 evaluated "
@@ -154,7 +197,13 @@ _NOTES = [
     "- **nearest training pose**: an oracle that picks, knowing the truth, the training "
     "pose closest to each test frame: how near the training data come to the test poses "
     "at all (another performer's take holds postures the training performer never made); "
-    "a tracker whose poses come from the training data cannot do much better.",
+    "a tracker whose poses come from the training data cannot do much better. The limb "
+    "table's finer floors let the oracle pick the upper and lower body, or each limb group, "
+    "from different training frames (what recombining limbs could reach), or give it the "
+    "wrist twists a hull cannot show.",
+    "- **MPJPE with root orientation**: the same joints with the estimate's own heading and "
+    "tilt (translation aligned only); **turned > 90 deg**: the share of frames tracked "
+    "facing more than a quarter turn away.",
     "- **tracking fps**: the jitted filter step + pose regression per frame (median after "
     "the first frame); **end-to-end fps (wall)**: frames per wall-clock second of the whole "
     "loop after the first frame, from the PNG files (read + carve + describe + track, "
@@ -203,6 +252,7 @@ def _markdown(*, settings, seed: int, results: Sequence[SubjectResult],
         lines += ["", f"The GPDM fit of {', '.join(unconverged)} used its whole budget of "
                       f"{s.max_iters} evaluations without converging."]
     lines += ["", "## Results", "", results_table(results), "", *_NOTES, "",
+              "## Where the error is", "", limbs_table(results), "",
               "## Time per stage (wall clock)", "", "| stage | seconds |", "|---|---:|"]
     lines += [f"| {name} | {sec:.1f} |" for name, sec in stages]
     lines += [f"| **total** | **{total:.1f}** |", ""]

@@ -20,7 +20,10 @@ of the training rows' latent points, with weights ``exp(-(d2_j - d2_min) / max(t
 s2))`` (``t`` the temperature, ``s2`` the squared descriptor distance of one training step,
 ``f`` the floor). It reuses the distances the ``"nearest"`` term needs, evaluates no GP per
 candidate, and a volume unlike any training one lands among the latent points of the volumes
-it resembles. Augmentation bodies' rows carry the latent point of the frame they copy.
+it resembles. Augmentation bodies' rows carry the latent point of the frame they copy. The
+chosen candidate's neighbours also give the pose its neighbour part
+(:attr:`TrackingParams.neighbour_pose_fit`): a weighted local linear regression of the rows'
+pose latents on their descriptors, evaluated at ``V^psi`` (default), or the soft weights' mean.
 
 Front and back (:attr:`TrackingParams.front_back`): a body seen from above looks alike turned
 by half a turn, and a window around the previous heading could never undo a front-back
@@ -46,7 +49,7 @@ import jax
 import jax.numpy as jnp
 
 from descriptor import _kernels as dk
-from tracker._kernels import gp_mean, gp_variance, standard_normal
+from tracker._kernels import gp_mean, gp_variance, local_linear, standard_normal
 from tracker.params import TrackingParams
 
 if TYPE_CHECKING:
@@ -146,7 +149,7 @@ class GPDMVolumeModel:
         p = self.params
         return (self.bins, p.n_particles, p.psi_offsets(), p.n_search, p.heading_term,
                 p.front_back, p.switch_prob, p.back_mapping, p.neighbour_temperature,
-                p.neighbour_pose)
+                p.neighbour_pose, p.neighbour_pose_fit, p.local_linear_k, p.local_linear_ridge)
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, GPDMVolumeModel) and self._static_key() == other._static_key()
@@ -220,8 +223,11 @@ class GPDMVolumeModel:
 
     def candidates(self, params, observation, psis, V=None):
         """Back-mapped latent points ``(n_psi, d)``, the heading term ``e (n_psi,)`` and, with
-        ``neighbour_pose``, the neighbours' pose latents ``(n_psi, k)`` (else None). ``V``: the
-        turned descriptors, if the caller has them (:meth:`rotated_grid`)."""
+        ``neighbour_pose``, what the chosen candidate's pose latent is made from (else None):
+        the neighbours' weighted pose latents ``(n_psi, k)`` (``neighbour_pose_fit="mean"``)
+        or the turned descriptors and their squared distances to the training rows
+        (``"local_linear"``: :meth:`_chosen` fits the chosen one alone). ``V``: the turned
+        descriptors, if the caller has them (:meth:`rotated_grid`)."""
         V = (self.rotated(observation, psis) if V is None else V).astype(jnp.float32)
         d2 = nearest = z_psi = None
         p = self.params
@@ -241,7 +247,8 @@ class GPDMVolumeModel:
             weights = jax.nn.softmax(-(d2 - nearest[:, None]) / scale[:, None], axis=1)
             x_psi = weights @ params["train_X32"]
             if p.neighbour_pose:
-                z_psi = weights @ params["train_Z32"]
+                z_psi = ((V, d2) if p.neighbour_pose_fit == "local_linear"
+                         else weights @ params["train_Z32"])
         else:
             x_psi = gp_mean(params["backmap32"], V)
         if p.heading_term == "variance":
@@ -250,10 +257,20 @@ class GPDMVolumeModel:
             e = nearest
         return x_psi, e, z_psi
 
-    def _chosen(self, aux, z_psi, best):
-        """``aux`` with the chosen candidate's neighbour pose latent, if the model keeps one."""
-        if z_psi is not None:
-            aux["pose_z"] = z_psi[best].astype(aux.get("pose_z", z_psi).dtype)
+    def _chosen(self, params, aux, z_psi, best):
+        """``aux`` with the chosen candidate's neighbour pose latent, if the model keeps one
+        (``z_psi`` from :meth:`candidates`)."""
+        if z_psi is None:
+            return aux
+        p = self.params
+        if p.neighbour_pose_fit == "local_linear":
+            V, d2 = z_psi
+            z = local_linear(V[best], d2[best], params["train_V32"], params["train_Z32"],
+                             min(p.local_linear_k, params["train_V32"].shape[0]),
+                             p.local_linear_ridge)
+        else:
+            z = z_psi[best]
+        aux["pose_z"] = z.astype(aux["pose_z"].dtype if "pose_z" in aux else jnp.float32)
         return aux
 
     # -- the TrackingModel protocol -----------------------------------------------------------
@@ -280,7 +297,7 @@ class GPDMVolumeModel:
             backmap=x_psi[best].astype(aux["backmap"].dtype),
             variance=e[best].astype(aux["variance"].dtype),
         )
-        return jnp.max(ll, axis=1), self._chosen(new_aux, z_psi, best)
+        return jnp.max(ll, axis=1), self._chosen(params, new_aux, z_psi, best)
 
     def _ll_front_back(self, params, particles, observation, aux):
         # Candidates around the previous heading (side A) and around its opposite (side B).
@@ -319,7 +336,7 @@ class GPDMVolumeModel:
             variance=e[best].astype(aux["variance"].dtype),
             side=jnp.abs(post).astype(aux["side"].dtype),
         )
-        return side_ll, self._chosen(new_aux, z_psi, best)
+        return side_ll, self._chosen(params, new_aux, z_psi, best)
 
     def reinit(self, params, observation, aux, key):
         n = self.n_particles
@@ -344,7 +361,7 @@ class GPDMVolumeModel:
             variance=e[best].astype(aux["variance"].dtype),
             side=jnp.asarray(odds).astype(aux["side"].dtype),
         )
-        return particles, self._chosen(new_aux, z_psi, best)
+        return particles, self._chosen(params, new_aux, z_psi, best)
 
 
 def _wrap(angle):

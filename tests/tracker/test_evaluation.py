@@ -82,6 +82,24 @@ def test_ten_degrees_on_lfemur_rx() -> None:
         math.radians(5.0))
     assert result.mpjpe_per_joint[joints == "lfemur"][0] <= chord_mm + EXACT_MM
     assert result.heading_deg == pytest.approx(0.0, abs=EXACT_DEG)
+    # the group of the left leg holds 6 channels (lfemur 3, ltibia 1, lfoot 2): sqrt(100 / 6)
+    groups = np.array(list(mocap.LIMB_GROUPS))
+    np.testing.assert_allclose(result.rms_per_group, np.where(groups == "left leg",
+                                                              math.sqrt(100.0 / 6.0), 0.0),
+                               atol=EXACT_DEG)
+    # the channel is seen: over the 38 seen channels sqrt(100 / 38) per frame
+    assert result.rms_seen_deg == pytest.approx(math.sqrt(100.0 / 38.0), abs=EXACT_DEG)
+    assert result.turned_share == 0.0
+
+
+def test_unseen_wrist_twist_is_left_out_of_the_seen_rms() -> None:
+    truth = _take()
+    result = evaluate(_offset(truth, "lwrist.ry", 20.0), truth)
+    assert result.rms_deg == pytest.approx(20.0 / math.sqrt(40.0), abs=EXACT_DEG)
+    assert result.rms_seen_deg == pytest.approx(0.0, abs=EXACT_DEG)
+    # left arm: lhumerus 3 + lradius 1 + lwrist 1 channels
+    assert result.rms_per_group[list(mocap.LIMB_GROUPS).index("left arm")] == pytest.approx(
+        20.0 / math.sqrt(5.0), abs=EXACT_DEG)
 
 
 @settings(max_examples=15, deadline=None)
@@ -120,6 +138,29 @@ def test_heading_offset_is_scored_apart_from_mpjpe() -> None:
     np.testing.assert_allclose(result.heading_estimate_deg - result.heading_truth_deg,
                                np.where(result.heading_truth_deg >= 150.0, -330.0, 30.0),
                                atol=EXACT_DEG)
+    assert result.turned_share == 0.0
+    # with the estimate's own root orientation, a 30-degree turn about the vertical through the
+    # root moves each joint by its chord 2 r sin(15 deg), r its horizontal distance from the root
+    rel = _positions_rel(truth)
+    chord_mm = 1000.0 * 2.0 * np.linalg.norm(rel[..., :2], axis=-1) * math.sin(math.radians(15))
+    assert result.mpjpe_root_mm == pytest.approx(chord_mm.mean(), rel=1e-9)
+
+
+def _positions_rel(motion: mocap.Motion) -> np.ndarray:
+    """(n_frames, 18, 3) evaluated joints relative to the root, metres."""
+    kin = mocap.forward_kinematics(motion)
+    idx = mocap.joint_indices(kin.names, mocap.EVALUATED_JOINTS)
+    return kin.positions[:, idx] - kin.positions[:, :1]
+
+
+def test_turned_round_frames_are_counted() -> None:
+    truth = _take()
+    pos, heading, _ = mocap.root_trajectory(truth)
+    turn = np.where(np.arange(truth.n_frames) < 2, np.pi, np.deg2rad(89.0))
+    result = evaluate(mocap.with_root(truth, pos, heading + turn), truth)
+    assert result.turned_share == pytest.approx(2.0 / truth.n_frames)
+    assert result.mpjpe_pose_mm == pytest.approx(0.0, abs=EXACT_MM)
+    assert result.mpjpe_root_mm > 100.0  # half a turn puts the hands and feet far off
 
 
 def test_root_tilt_counts_in_mpjpe_only() -> None:
@@ -129,6 +170,7 @@ def test_root_tilt_counts_in_mpjpe_only() -> None:
         np.array([10.0, 0.0, 0.0]), "xyz") @ tilt)
     result = evaluate(tilted, truth)
     assert result.mpjpe_mm > 10.0  # a 10-degree lean moves the head by ~10 cm
+    assert result.mpjpe_root_mm > 10.0
     assert result.mpjpe_pose_mm == pytest.approx(0.0, abs=EXACT_MM)
     assert result.rms_deg == pytest.approx(0.0, abs=EXACT_DEG)
 
@@ -243,6 +285,31 @@ def test_cli_eval_writes_json_and_plots(studio, capsys) -> None:
     assert figures == ["error_over_time.png", "heading.png", "per_joint.png"]
     for name in figures:
         assert (out / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_eval_prints_and_writes_the_floors(studio, capsys) -> None:
+    out = studio["root"] / "floors"
+    code = main(["eval", str(studio["estimate.amc"]), str(studio["capture"]),
+                 "--train", str(studio["capture"]), "--json", str(out / "metrics.json")])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "nearest per limb group" in printed and "per limb group (deg)" in printed
+    doc = json.loads((out / "metrics.json").read_text())
+    # trained on the test capture itself: every oracle finds each frame exactly
+    for key in ("nearest", "nearest_halves", "nearest_limbs", "nearest_seen"):
+        assert doc["floors"][key] == pytest.approx(0.0, abs=EXACT_DEG), key
+    assert doc["floors"]["mean_pose"] > 1.0
+    assert set(doc["per_group_rms_deg"]) == set(mocap.LIMB_GROUPS)
+    assert 0.0 <= doc["turned_share"] <= 1.0 and doc["mpjpe_root_mm"] >= 0.0
+
+
+def test_cli_eval_train_without_ground_truth_exits_2(studio, capsys) -> None:
+    out = studio["root"] / "nofloor.json"
+    code = main(["eval", str(studio["estimate.amc"]), str(studio["capture"]),
+                 "--train", str(studio["bare"]), "--json", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "--train" in err and "no ground truth" in err
+    assert not out.exists()
 
 
 @pytest.mark.parametrize(("estimate", "capture", "match"), [

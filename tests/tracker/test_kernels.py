@@ -197,3 +197,42 @@ def test_standard_normal_shape_and_keys():
     assert not np.allclose(a, b)
     # The largest radius the 24-bit uniforms allow.
     assert np.abs(a).max() <= np.sqrt(48 * np.log(2)) + 1e-6
+
+
+def test_local_linear_recovers_an_affine_map_and_leaves_the_rows_hull():
+    """Targets exactly affine in the rows, more rows than dimensions, a vanishing ridge: the
+    local fit is that affine map, evaluated at ``v`` even where ``v`` lies outside the rows'
+    convex hull (where any weighted mean of the targets cannot reach)."""
+    from tracker._kernels import local_linear
+
+    rng = np.random.default_rng(4)
+    rows = rng.normal(size=(40, 5))
+    a, B = rng.normal(size=3), rng.normal(size=(5, 3))
+    targets = a + rows @ B
+    v = rows.max(axis=0) + 0.5  # beyond every row in every coordinate
+    d2 = np.sum((rows - v) ** 2, axis=1)
+    got = np.asarray(local_linear(jnp.asarray(v), jnp.asarray(d2), jnp.asarray(rows),
+                                  jnp.asarray(targets), 20, 1e-12))
+    np.testing.assert_allclose(got, a + v @ B, rtol=1e-6, atol=1e-6)
+    assert np.all(np.abs(got - targets.mean(0)) > 0.0)
+
+
+def test_local_linear_against_the_primal_normal_equations():
+    """Dual solution = primal normal equations of the weighted ridge, intercept unpenalised."""
+    from tracker._kernels import local_linear
+
+    rng = np.random.default_rng(5)
+    rows, targets, v = rng.normal(size=(50, 12)), rng.normal(size=(50, 4)), rng.normal(size=12)
+    k, ridge = 15, 0.05
+    d2 = np.sum((rows - v) ** 2, axis=1)
+    idx = np.argsort(d2)[:k]
+    w = np.exp(-d2[idx] / np.median(d2[idx]))
+    Xa = np.concatenate([np.ones((k, 1)), rows[idx] - v], axis=1)
+    A = Xa.T @ (w[:, None] * Xa)
+    reg = ridge * np.trace(A) / Xa.shape[1] * np.eye(Xa.shape[1])
+    reg[0, 0] = 0.0
+    want = np.linalg.solve(A + reg, Xa.T @ (w[:, None] * targets[idx]))[0]
+    got = np.asarray(local_linear(jnp.asarray(v), jnp.asarray(d2), jnp.asarray(rows),
+                                  jnp.asarray(targets), k, ridge))
+    # float64 throughout: a well-conditioned 15 x 15 system
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10)

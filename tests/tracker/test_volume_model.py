@@ -206,9 +206,25 @@ def _reference_d2(A, B):
     return np.sum((A[:, None, :] - B[None, :, :]) ** 2, axis=-1)
 
 
-@pytest.mark.parametrize(("term", "back_mapping"),
-                         [("nearest", "neighbours"), ("nearest", "gp"), ("variance", "gp")])
-def test_log_likelihood_is_eq4(term, back_mapping):
+def _local_linear_reference(v, rows, targets, k, ridge):
+    """The local-linear pose latent by its primal normal equations (numpy, float64): the
+    design ``[1, x - v]`` over the ``k`` nearest rows, weights ``exp(-d2 / median)``, the ridge
+    on the slope only, scaled by the trace of the weighted design over its width."""
+    d2 = _reference_d2(v[None], rows)[0]
+    idx = np.argsort(d2)[:k]
+    w = np.exp(-d2[idx] / np.median(d2[idx]))
+    Xa = np.concatenate([np.ones((k, 1)), rows[idx] - v], axis=1)
+    A = Xa.T @ (w[:, None] * Xa)
+    reg = ridge * np.trace(A) / Xa.shape[1] * np.eye(Xa.shape[1])
+    reg[0, 0] = 0.0
+    return np.linalg.solve(A + reg, Xa.T @ (w[:, None] * targets[idx]))[0]
+
+
+@pytest.mark.parametrize(("term", "back_mapping", "fit"),
+                         [("nearest", "neighbours", "local_linear"),
+                          ("nearest", "neighbours", "mean"), ("nearest", "gp", "mean"),
+                          ("variance", "gp", "mean")])
+def test_log_likelihood_is_eq4(term, back_mapping, fit):
     """The weights worked out candidate by candidate with the model's GPs, descriptor.rotate and
     the training descriptors (``e``: the seed's observation variance, or the squared distance to
     the nearest training descriptor; ``x^psi``: the back-mapping GP's mean, or the soft nearest
@@ -216,7 +232,8 @@ def test_log_likelihood_is_eq4(term, back_mapping):
     from dataclasses import replace
 
     tracker = VolumeTracker(toy_model(), replace(PARAMS, heading_term=term, front_back=False,
-                                                 back_mapping=back_mapping))
+                                                 back_mapping=back_mapping,
+                                                 neighbour_pose_fit=fit))
     vm, params = tracker.filter.model, tracker.filter.params
     model = toy_model()
     d = toy_descriptor(2.0, 0.3)
@@ -261,7 +278,12 @@ def test_log_likelihood_is_eq4(term, back_mapping):
         a = -(d2 - d2.min()) / max(PARAMS.neighbour_temperature * d2.min(),
                                    PARAMS.neighbour_floor * step2)
         Z = PosePCA.from_state(model.pose_pca).transform(toy_pose(TRAIN_PHASES))
-        z = np.exp(a - a.max()) @ Z / np.sum(np.exp(a - a.max()))
+        if fit == "mean":
+            z = np.exp(a - a.max()) @ Z / np.sum(np.exp(a - a.max()))
+        else:  # the descriptors reach the kernel in float32: compare with those
+            V32 = V.astype(np.float32).astype(np.float64)
+            z = _local_linear_reference(V32, train_V.astype(np.float32).astype(np.float64), Z,
+                                        vm.params.local_linear_k, vm.params.local_linear_ridge)
         np.testing.assert_allclose(np.asarray(new_aux["pose_z"]), z, rtol=1e-3,
                                    atol=1e-3 * np.abs(z).max())
     else:

@@ -1,8 +1,8 @@
 """Segmentation benchmark (``volpose bench segmentation``): camera videos -> silhouettes -> hull.
 
-Measured on the real 4-camera take (../shared/data/realvideo/pose2sim_balancing, 1080x1920 and
-1088x1920 portrait H.264) when that folder exists, else on 4 synthetic MJPG videos written at
-1088x1920:
+Measured on the videos and calibration given (``--videos DIR --calibration CALIB``: a studio's
+own take, e.g. a 4-camera 1080x1920 portrait H.264 recording), else on 4 synthetic MJPG videos
+written at 1088x1920:
 
 - ``decode``: one camera's video decoded alone (``cv2.VideoCapture.read``), frames/s;
 - ``background``, ``person``: one camera's image segmented (:class:`BackgroundSegmenter` with
@@ -15,7 +15,7 @@ Measured on the real 4-camera take (../shared/data/realvideo/pose2sim_balancing,
 Ratios are against ``decode`` measured in the same process; ``bound_by`` names the slowest
 stage of each path (the stage whose time per capture frame is largest). Run by hand::
 
-    python -m benchmarks.segmentation [--quick] [--out DIR]
+    python -m benchmarks.segmentation [--videos DIR --calibration CALIB] [--quick] [--out DIR]
 """
 
 from __future__ import annotations
@@ -30,9 +30,6 @@ import cv2
 import numpy as np
 
 from benchmarks._report import write_json
-
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "realvideo" / \
-    "pose2sim_balancing"
 
 
 def _synthetic(root: Path, n_frames: int) -> tuple[Path, object]:
@@ -72,8 +69,10 @@ def _decode_fps(path: Path, n: int) -> float:
     return n / dt
 
 
-def run(*, quick: bool = False, log=print) -> dict:
-    """Measure every stage; returns the suite's JSON document."""
+def run(*, quick: bool = False, log=print, videos: Path | None = None,
+        calibration: Path | None = None) -> dict:
+    """Measure every stage; returns the suite's JSON document. ``videos`` and ``calibration``:
+    a take to measure on (both or neither; default synthetic videos)."""
     from carve.capture import open_capture
     from carve.hull import CarvingParams, build_tables, carve
     from carve.segmentation import (
@@ -90,8 +89,8 @@ def run(*, quick: bool = False, log=print) -> dict:
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        if REAL.is_dir():
-            source, videos, calib = "real take", REAL / "videos", REAL / "Calib_qualisys.toml"
+        if videos is not None:
+            source, calib = f"{videos}", calibration
         else:
             source = "synthetic MJPG"
             videos, calib = _synthetic(root, n)
@@ -177,8 +176,16 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--videos", type=Path, default=None, help="a folder of camera videos")
+    p.add_argument("--calibration", type=Path, default=None, help="their calibration")
     args = p.parse_args(argv)
-    doc = run(quick=args.quick)
+    if (args.videos is None) != (args.calibration is None):
+        p.error("--videos and --calibration go together")
+    if args.videos is not None and not args.videos.is_dir():
+        p.error(f"--videos {args.videos}: not a folder; give the folder of camera videos")
+    if args.calibration is not None and not args.calibration.exists():
+        p.error(f"--calibration {args.calibration}: no such file; give the rig's calibration")
+    doc = run(quick=args.quick, videos=args.videos, calibration=args.calibration)
     print(tables(doc))
     if args.out is not None:
         write_json(args.out, "segmentation.json", doc)

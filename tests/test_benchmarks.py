@@ -77,3 +77,18 @@ def test_context_stages_go_through_its_clock(tmp_path):
     quiet = Context(out=tmp_path, progress=False, log=lines.append)
     quiet.clock.record("silent", time.perf_counter())
     assert len(lines) == 1 and quiet.clock.stages[0][0] == "silent"
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--videos", "."], "go together"),
+    (["--videos", "no-such-folder", "--calibration", "c.toml"], "--videos no-such-folder"),
+    (["--videos", ".", "--calibration", "no-such.toml"], "--calibration no-such.toml"),
+])
+def test_segmentation_bench_checks_its_take_before_any_work(argv, words, capsys, monkeypatch):
+    from benchmarks import segmentation
+
+    monkeypatch.setattr(segmentation, "run", lambda **kw: pytest.fail("ran"))
+    with pytest.raises(SystemExit) as e:
+        segmentation.main(argv)
+    assert e.value.code == 2
+    assert words in capsys.readouterr().err

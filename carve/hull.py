@@ -284,6 +284,9 @@ def build_tables(
     if params.max_missing >= len(cams):
         raise ValueError(f"max_missing must be in [0, {len(cams) - 1}] for {len(cams)} views, "
                          f"got {params.max_missing}")
+    if params.min_views > len(cams):
+        raise ValueError(f"min_views must be in [1, {len(cams)}] for {len(cams)} views, got "
+                         f"{params.min_views}")
     if box is None:
         box = box_from_cameras(cams, z_range=params.z_range, spacing=min(voxel, 0.05))
     spec = GridSpec.from_box(box, voxel=voxel)

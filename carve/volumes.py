@@ -9,12 +9,17 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from carve.files import atomic_output
 from carve.grid import VoxelGrid
+
+if TYPE_CHECKING:
+    from carve.hull import CarvingParams
 
 __all__ = ["volume_path", "write_volume", "read_volume"]
 
@@ -58,9 +63,10 @@ def carve_capture(
     capture,
     out: str | os.PathLike,
     *,
-    voxel: float = 0.02,
+    carving: CarvingParams | None = None,
+    voxel: float | None = None,
     box=None,
-    max_missing: int = 0,
+    max_missing: int | None = None,
     preview: str | os.PathLike | None = None,
     preview_colours: Callable[[VoxelGrid], tuple[np.ndarray, str]] | None = None,
     mesh: str | os.PathLike | None = None,
@@ -75,8 +81,12 @@ def carve_capture(
     capture : carve.capture.Capture or path-like
     out : path-like
         The volumes folder (created).
-    voxel, box, max_missing :
-        As :func:`carve.hull.build_tables` and :func:`carve.hull.carve`.
+    carving : carve.hull.CarvingParams, optional
+        How to carve (default ``CarvingParams()``).
+    voxel, max_missing : optional
+        Override ``carving``'s fields of those names.
+    box : (6,) float, optional
+        As :func:`carve.hull.build_tables`.
     preview : path-like, optional
         A PNG of the first non-empty frame's surface voxels (:mod:`carve.preview`).
     preview_colours : callable, optional
@@ -99,7 +109,7 @@ def carve_capture(
     from tqdm import tqdm
 
     from carve.capture import open_capture
-    from carve.hull import build_tables, carve_batch
+    from carve.hull import CarvingParams, build_tables, carve_batch
 
     if not hasattr(capture, "iter_frames"):
         capture = open_capture(capture)
@@ -111,7 +121,12 @@ def carve_capture(
 
     if mesh_format not in MESH_FORMATS:
         raise ValueError(f"mesh format {mesh_format!r} is not one of {', '.join(MESH_FORMATS)}")
-    tables = build_tables(capture.cameras, box=box, voxel=voxel)
+    carving = CarvingParams() if carving is None else carving
+    if voxel is not None:
+        carving = replace(carving, voxel=voxel)
+    if max_missing is not None:
+        carving = replace(carving, max_missing=max_missing)
+    tables = build_tables(capture.cameras, box=box, params=carving)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     occupied = []
@@ -119,8 +134,7 @@ def carve_capture(
 
     def flush(indices, frames):
         nonlocal shown
-        for i, grid in zip(indices, carve_batch(np.stack(frames), tables,
-                                                 max_missing=max_missing), strict=False):
+        for i, grid in zip(indices, carve_batch(np.stack(frames), tables), strict=False):
             write_volume(volume_path(out, i), grid)
             if mesh is not None:
                 write_mesh(grid, volume_path(mesh, i).with_suffix(f".{mesh_format}"))

@@ -11,8 +11,8 @@ still no look-ahead in what the caller computes.
 :func:`describe_capture` collects a whole capture as the arrays of a descriptor file
 (``volpose describe``): ``descriptors (n_frames, n_features) float32``, ``empty (n_frames,)
 bool``, ``centroids (n_frames, 3) float64`` (NaN for empty frames), ``n_surface (n_frames,)
-int64``, ``bins (3,) int64`` = ``(nz, na, nr)``, ``voxel`` (m), ``max_missing`` and ``box
-(6,)`` (m).
+int64``, ``bins (3,) int64`` = ``(nz, na, nr)``, ``voxel`` (m), ``max_missing``,
+``min_views`` and ``box (6,)`` (m).
 """
 
 from __future__ import annotations
@@ -209,6 +209,7 @@ def describe_capture(
         "bins": np.array(descriptor.bins, dtype=np.int64),
         "voxel": np.float64(carving.voxel),
         "max_missing": np.int64(carving.max_missing),
+        "min_views": np.int64(carving.min_views),
         "box": np.array(tables.spec.box, dtype=np.float64),
     }
 

@@ -87,6 +87,7 @@ def test_help_states_the_settings_defaults() -> None:
     for verb in ("carve", "describe", "train"):
         assert f"default {c.voxel:g})" in _help_of(verb, "--voxel")
         assert f"default {c.max_missing};" in _help_of(verb, "--max-missing")
+        assert f"default {c.min_views};" in _help_of(verb, "--min-views")
     for verb in ("describe", "train"):
         assert f"default {d.nz},{d.na},{d.nr})" in _help_of(verb, "--bins")
     assert f"default, {TrackingParams().n_particles})" in _help_of("track", "--particles")

@@ -126,6 +126,11 @@ CASES = {
     "carve_max_missing_all_cameras": (
         ["carve", "{cap4}", "--out", "{tmp}/v", "--max-missing", "4"],
         "--max-missing: must be at most 3"),
+    "carve_min_views_zero": (["carve", "{cap4}", "--out", "{tmp}/v", "--min-views", "0"],
+                             "--min-views: must be >= 1, got 0"),
+    "carve_min_views_above_cameras": (
+        ["carve", "{cap4}", "--out", "{tmp}/v", "--min-views", "5"],
+        "--min-views: must be at most 4 for the 4 cameras"),
     "carve_box_short": (["carve", "{cap4}", "--out", "{tmp}/v", "--box", "1,2,3"],
                         "--box", "X0,Y0,Z0,X1,Y1,Z1", "--help"),
     "carve_box_empty": (["carve", "{cap4}", "--out", "{tmp}/v", "--box=0,0,0,0,1,1"],
@@ -176,6 +181,8 @@ CASES = {
                          "--voxel: must be"),
     "train_max_missing_above_cameras": (["train", "{cap4}", "--out", "{tmp}/m.npz",
                                          "--max-missing", "4"], "--max-missing", "4 cameras"),
+    "train_min_views_above_cameras": (["train", "{cap4}", "--out", "{tmp}/m.npz",
+                                       "--min-views", "5"], "--min-views", "4 cameras"),
     "train_out_suffix": (["train", "{cap4}", "--out", "{tmp}/m.bvh"], "--out", ".npz"),
     "train_out_under_a_file": (["train", "{cap4}", "--out", "{file}/m.npz"],
                                "--out", "is a file"),

@@ -173,7 +173,7 @@ def _calibration_input(path: Path | None, what: str) -> Path | None:
 
 def _open_capture(path: Path, carving=None):
     """Open a capture folder (its layout is checked, no image is read), and check
-    ``--max-missing`` against its camera count."""
+    ``--max-missing`` and ``--min-views`` against its camera count."""
     from carve.capture import open_capture
 
     capture = open_capture(_input_folder(path, "CAPTURE", _CAPTURE_FIX))
@@ -181,14 +181,18 @@ def _open_capture(path: Path, carving=None):
     if carving is not None and carving.max_missing >= n:
         raise ValueError(f"--max-missing: must be at most {n - 1} for the {n} cameras of "
                          f"{path}, got {carving.max_missing}")
+    if carving is not None and carving.min_views > n:
+        raise ValueError(f"--min-views: must be at most {n} for the {n} cameras of {path}, got "
+                         f"{carving.min_views}")
     return capture
 
 
 def _carving(args) -> Any:
     from carve.hull import CarvingParams
 
-    return _settings(CarvingParams, {"voxel": "--voxel", "max_missing": "--max-missing"},
-                     voxel=args.voxel, max_missing=args.max_missing)
+    return _settings(CarvingParams, {"voxel": "--voxel", "max_missing": "--max-missing",
+                                     "min_views": "--min-views"},
+                     voxel=args.voxel, max_missing=args.max_missing, min_views=args.min_views)
 
 
 def _descriptor(args) -> Any:

@@ -284,6 +284,10 @@ def _add_carving_options(p, *, box: bool = True) -> None:
     p.add_argument("--max-missing", type=int, default=None,
                    help="cameras a voxel may be outside the silhouette of, 0 to cameras - 1 "
                         "(default 0; more for noisy masks)")
+    p.add_argument("--min-views", type=int, default=None,
+                   help="a voxel seen by fewer cameras is never occupied, 1 to cameras "
+                        "(default 2; the camera count when the box's corners, seen by only "
+                        "some cameras, grow ghosts: a rig of few cameras)")
 
 
 def _add_carve(sub) -> None:
@@ -311,8 +315,8 @@ def _run_carve(args) -> int:
     _output(args.mesh, "--mesh", folder=True)
     capture = _open_capture(args.capture, carving)
     with _output_folders(args.preview):
-        summary = carve_capture(capture, args.out, voxel=carving.voxel, box=args.box,
-                                max_missing=carving.max_missing, preview=args.preview,
+        summary = carve_capture(capture, args.out, carving=carving, box=args.box,
+                                preview=args.preview,
                                 preview_colours=bin_colours, mesh=args.mesh,
                                 mesh_format=args.mesh_format, progress=True)
     occ = summary["occupied"]

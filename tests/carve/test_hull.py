@@ -157,6 +157,8 @@ def test_bad_input_raises_value_error(rig):
         carve(ok.astype(np.uint8), tables)
     with pytest.raises(ValueError, match="max_missing"):
         carve(ok, tables, max_missing=len(cams))
+    with pytest.raises(ValueError, match=rf"min_views must be in \[1, {len(cams)}\]"):
+        build_tables(cams, box=tables.spec.box, params=CarvingParams(min_views=len(cams) + 1))
 
 
 def test_default_box_follows_an_off_centre_rig():

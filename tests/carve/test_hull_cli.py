@@ -46,6 +46,44 @@ def test_carve_writes_every_frame(capture, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_min_views_drops_the_voxels_few_cameras_see(tmp_path):
+    """``--min-views``: with all-foreground silhouettes and a box wider than the cameras'
+    common view, the default keeps every voxel two cameras see; ``--min-views 4`` only those
+    all four see (counted here by projecting the voxel centres)."""
+    from carve.calibration import Calibration
+    from carve.cameras import project
+    from carve.capture import CaptureWriter
+    from carve.volumes import read_volume
+    from tracker.cli import main
+
+    cams = camera_ring(4, radius=2.5, heights=(1.8, 1.2), target=(0.0, 0.0, 0.6),
+                       focal=160.0, width=160, height=120)
+    root = tmp_path / "capture"
+    with CaptureWriter(root, Calibration(cameras=cams)) as w:
+        w.write_frame(0, np.ones((4, 120, 160), bool))
+    box = "-2,-2,0,2,2,1.2"
+    seen = {}
+    for n in (None, 4):
+        out = tmp_path / f"v{n}"
+        extra = [] if n is None else ["--min-views", str(n)]
+        assert main(["carve", str(root), "--out", str(out), "--voxel", "0.1", f"--box={box}",
+                     *extra]) == 0
+        grid = read_volume(out / "000000.npz")
+        pts = grid.points()
+        count = np.zeros(len(pts), int)
+        for cam in cams:
+            uv, depth = project(cam, pts)
+            count += ((depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width)
+                      & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height))
+        seen[n] = count
+    # Voxel centres a pixel's rounding from an image edge may count either way: compare the
+    # bulk, not each voxel.
+    assert np.mean(seen[4] == 4) > 0.98
+    assert np.mean(seen[None] >= 2) > 0.98
+    assert np.mean(seen[None] < 4) > 0.2  # the default keeps voxels only some cameras see
+    assert len(seen[4]) < len(seen[None])
+
+
 def test_carve_writes_meshes(capture, tmp_path):
     """``--mesh FOLDER``: each frame's hull as a mesh enclosing exactly its voxels."""
     import trimesh

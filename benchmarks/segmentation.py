@@ -90,7 +90,7 @@ def run(*, quick: bool = False, log=print, videos: Path | None = None,
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         if videos is not None:
-            source, calib = f"{videos}", calibration
+            source, calib = str(videos), calibration
         else:
             source = "synthetic MJPG"
             videos, calib = _synthetic(root, n)

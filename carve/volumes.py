@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -64,9 +63,7 @@ def carve_capture(
     out: str | os.PathLike,
     *,
     carving: CarvingParams | None = None,
-    voxel: float | None = None,
     box=None,
-    max_missing: int | None = None,
     preview: str | os.PathLike | None = None,
     preview_colours: Callable[[VoxelGrid], tuple[np.ndarray, str]] | None = None,
     mesh: str | os.PathLike | None = None,
@@ -82,9 +79,7 @@ def carve_capture(
     out : path-like
         The volumes folder (created).
     carving : carve.hull.CarvingParams, optional
-        How to carve (default ``CarvingParams()``).
-    voxel, max_missing : optional
-        Override ``carving``'s fields of those names.
+        How to carve: voxel, ``max_missing``, ``min_views`` (default ``CarvingParams()``).
     box : (6,) float, optional
         As :func:`carve.hull.build_tables`.
     preview : path-like, optional
@@ -109,7 +104,7 @@ def carve_capture(
     from tqdm import tqdm
 
     from carve.capture import open_capture
-    from carve.hull import CarvingParams, build_tables, carve_batch
+    from carve.hull import build_tables, carve_batch
 
     if not hasattr(capture, "iter_frames"):
         capture = open_capture(capture)
@@ -121,11 +116,6 @@ def carve_capture(
 
     if mesh_format not in MESH_FORMATS:
         raise ValueError(f"mesh format {mesh_format!r} is not one of {', '.join(MESH_FORMATS)}")
-    carving = CarvingParams() if carving is None else carving
-    if voxel is not None:
-        carving = replace(carving, voxel=voxel)
-    if max_missing is not None:
-        carving = replace(carving, max_missing=max_missing)
     tables = build_tables(capture.cameras, box=box, params=carving)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

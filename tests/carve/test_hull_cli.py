@@ -48,11 +48,11 @@ def test_carve_writes_every_frame(capture, tmp_path):
 
 def test_min_views_drops_the_voxels_few_cameras_see(tmp_path):
     """``--min-views``: with all-foreground silhouettes and a box wider than the cameras'
-    common view, the default keeps every voxel two cameras see; ``--min-views 4`` only those
-    all four see (counted here by projecting the voxel centres)."""
+    common view, a voxel is occupied exactly when at least ``min_views`` cameras see it (the
+    default 2, or ``--min-views 4``), by the carving's own pixel rule."""
     from carve.calibration import Calibration
-    from carve.cameras import project
     from carve.capture import CaptureWriter
+    from carve.hull import CarvingParams, voxel_pixels
     from carve.volumes import read_volume
     from tracker.cli import main
 
@@ -61,27 +61,17 @@ def test_min_views_drops_the_voxels_few_cameras_see(tmp_path):
     root = tmp_path / "capture"
     with CaptureWriter(root, Calibration(cameras=cams)) as w:
         w.write_frame(0, np.ones((4, 120, 160), bool))
-    box = "-2,-2,0,2,2,1.2"
-    seen = {}
-    for n in (None, 4):
-        out = tmp_path / f"v{n}"
-        extra = [] if n is None else ["--min-views", str(n)]
-        assert main(["carve", str(root), "--out", str(out), "--voxel", "0.1", f"--box={box}",
-                     *extra]) == 0
+    for given, min_views in ((None, CarvingParams().min_views), (4, 4)):
+        out = tmp_path / f"v{given}"
+        extra = [] if given is None else ["--min-views", str(given)]
+        assert main(["carve", str(root), "--out", str(out), "--voxel", "0.1",
+                     "--box=-2,-2,0,2,2,1.2", *extra]) == 0
         grid = read_volume(out / "000000.npz")
-        pts = grid.points()
-        count = np.zeros(len(pts), int)
-        for cam in cams:
-            uv, depth = project(cam, pts)
-            count += ((depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width)
-                      & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height))
-        seen[n] = count
-    # Voxel centres a pixel's rounding from an image edge may count either way: compare the
-    # bulk, not each voxel.
-    assert np.mean(seen[4] == 4) > 0.98
-    assert np.mean(seen[None] >= 2) > 0.98
-    assert np.mean(seen[None] < 4) > 0.2  # the default keeps voxels only some cameras see
-    assert len(seen[4]) < len(seen[None])
+        index = np.indices(grid.occupancy.shape).reshape(3, -1).T
+        centres = (np.c_[index, np.ones(len(index))] @ grid.grid_to_world.T)[:, :3]
+        n_seen = sum(voxel_pixels(cam, centres)[2].astype(int) for cam in cams)
+        assert np.any((n_seen >= 2) & (n_seen < 4))  # the box reaches past the common view
+        np.testing.assert_array_equal(grid.occupancy.ravel(), n_seen >= min_views)
 
 
 def test_carve_writes_meshes(capture, tmp_path):

@@ -57,7 +57,7 @@ def estimate(capture):
 @pytest.fixture(scope="module")
 def volumes(capture):
     out = capture.parent / "volumes"
-    carve_capture(capture, out, voxel=VOXEL, progress=False)
+    carve_capture(capture, out, carving=CarvingParams(voxel=VOXEL), progress=False)
     return out
 
 

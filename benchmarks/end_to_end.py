@@ -63,7 +63,9 @@ def _pass(tracker, source, seed: int, pipeline: bool) -> dict:
     from tracker.live import track_capture
 
     load = os.getloadavg()[0]
-    t = track_capture(tracker, source, seed=seed, progress=False, pipeline=pipeline).timings
+    # The live path: one pass with no look-ahead (no second pass settling the sides).
+    t = track_capture(tracker, source, seed=seed, progress=False, pipeline=pipeline,
+                      settle=False).timings
     return {"pipeline": pipeline, "wall_fps": t["wall_fps"], "wall_s": t["wall_s"],
             "cpu_ms_per_frame": t["cpu_ms_per_frame"],
             "stages_ms": {k: t[f"{k}_ms"] for k in ("read", "carve", "describe", "track")},
@@ -112,7 +114,8 @@ def run(capture_dir: Path | None, model_path: Path | None, n_frames: int, width:
     # The first pass compiles; the warm passes are the ones reported, sequential and pipelined
     # back to back for each source (repeated; the best wall rate of each is the headline, the
     # machine being shared, and every pass is kept in the JSON).
-    cold = track_capture(tracker, memory, seed=seed, progress=False, pipeline=False)
+    cold = track_capture(tracker, memory, seed=seed, progress=False, pipeline=False,
+                         settle=False)
     passes: dict[str, list[dict]] = {}
     for _ in range(repeats):
         for name, source in (("memory", memory), ("disk", cap)):

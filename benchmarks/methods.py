@@ -216,11 +216,20 @@ def run_tracker(method: str, model, params: TrackingParams, tests, *, seed: int 
     # The median of TIMED_RUNS runs: one run moves with the shared machine's load.
     runs = [timer() for _ in range(TIMED_RUNS)]
     scan_s = float(np.median(runs))
-    compile_s = max(first_s - init_s - runs[0], 0.0)
     frames = valid.size
     settings = _params_dict(params)
     settings.update(init_s=init_s, fps_with_init=frames / (scan_s + init_s),
                     run_s_each=[round(r, 4) for r in runs])
+    if tracker.settles:
+        # The whole offline run (first pass, settled sides, second pass), warm: fps is the
+        # live scan's, and this is what the estimates cost.
+        t0 = time.perf_counter()
+        jax.block_until_ready(tracker.run_batch(obs, valid, keys))
+        settings.update(offline_s=time.perf_counter() - t0)
+        settings.update(offline_fps=frames / settings["offline_s"])
+    # The first call minus the same work warm.
+    warm_s = settings["offline_s"] if tracker.settles else init_s + runs[0]
+    compile_s = max(first_s - warm_s, 0.0)
     return MethodRun(method=method, **_estimate_arrays(est), fps=frames / scan_s,
                      compile_s=compile_s, run_s=scan_s, train_s=0.0, settings=settings,
                      timer=timer, tracker=tracker)

@@ -420,6 +420,24 @@ def test_track_creates_missing_folders(trained, truth_capture, tmp_path) -> None
     assert len(doc["frames"][0]["joint_positions"]) == len(doc["joint_names"])
 
 
+def test_track_settle_sides_adds_a_second_pass(trained, truth_capture, tmp_path) -> None:
+    """By default one pass (the live one); ``--settle-sides`` adds a second pass that settles
+    front and back, says so, and times it in the JSON."""
+    _, model = trained
+    runs = {}
+    for name, extra in (("settled", ["--settle-sides"]), ("live", [])):
+        frames = tmp_path / f"{name}.json"
+        proc = volpose("track", str(model), str(truth_capture), "--out",
+                       str(tmp_path / f"{name}.bvh"), "--json", str(frames), "--particles",
+                       "20", *extra, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        runs[name] = (proc.stdout, json.loads(frames.read_text()))
+    assert "settled over the take in a second pass" in runs["settled"][0]
+    assert "second pass" not in runs["live"][0]
+    assert runs["settled"][1]["timings"]["settle_s"] > 0
+    assert runs["live"][1]["timings"]["settle_s"] is None
+
+
 def test_track_writes_joint_positions_as_trc(trained, truth_capture, tmp_path) -> None:
     """``--out x.trc``: the estimate's joint positions (mm, world frame), the same as the
     JSON's, standing in the capture's volume."""

@@ -490,6 +490,11 @@ def _add_track(sub) -> None:
     p.add_argument("--particles", type=int, default=None,
                    help="particles of the tracker, >= 1 (default: TrackingParams' default, 120)")
     p.add_argument("--seed", type=_natural, default=0, help="seed of the particle filter")
+    p.add_argument("--settle-sides", action="store_true",
+                   help="track the take twice, the second pass with the performer's front and "
+                   "back settled over the whole take (offline only; it helps performers whose "
+                   "shape differs front to back and can turn round those whose limbs swing "
+                   "from front to back)")
     p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
                    help="also write a 3D recording (rerun): cameras, silhouettes, hulls, the "
                    "estimate and the ground truth (needs the viewer extra)")
@@ -511,7 +516,7 @@ def _run_track(args) -> int:
     from tracker.training import skeleton_of
 
     params = _settings(TrackingParams, {"n_particles": "--particles"},
-                       n_particles=args.particles)
+                       n_particles=args.particles, settle_sides=args.settle_sides or None)
     _output(args.out, "--out", suffixes=ESTIMATE_SUFFIXES)
     if args.out.suffix.lower() == ".c3d":
         from mocap.trc import require_c3d
@@ -554,6 +559,8 @@ def _run_track(args) -> int:
           f"describe {t['describe_ms']:.1f} ms, track {t['track_ms']:.2f} ms; end to end "
           f"{t['wall_fps']:.1f} frames/s wall ({t['end_to_end_fps']:.1f} with the stages one "
           f"after another); compile {t['compile_s']:.1f} s ({t['threads']})")
+    if t["settle_s"] is not None:
+        print(f"front and back settled over the take in a second pass: {t['settle_s']:.1f} s")
     if args.rerun is not None:
         print(recording)
     return EXIT_OK

@@ -3,8 +3,10 @@
 :func:`track_capture` feeds every frame of a capture (a folder, or any source of silhouettes)
 through :func:`descriptor.sequence.describe_frames` (carving pipelined on a worker thread) and
 the tracker's live step, with no look-ahead, timing each stage as a live studio would see it.
-The pose estimates come back as :class:`tracker.output.PoseEstimates`, with the root position
-from the hull's centroid.
+With :attr:`TrackingParams.settle_sides` the whole take is then tracked a second time, its
+front and back settled over every frame (:meth:`VolumeTracker.settle`); ``settle=False`` keeps
+the live pass alone. The pose estimates come back as :class:`tracker.output.PoseEstimates`,
+with the root position from the hull's centroid.
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ class TrackResult:
         ``end_to_end_fps`` (1 / median of the summed stage times), ``compile_s`` (the first
         frame's calls), ``wall_fps`` over ``wall_s`` seconds (the loop's own rate, stages
         overlapping when pipelined), ``cpu_ms_per_frame`` (every thread of the process),
-        ``frames``, ``pipeline`` and ``threads`` (:func:`tracker.runtime.describe`).
+        ``frames``, ``pipeline`` and ``threads`` (:func:`tracker.runtime.describe`), and
+        ``settle_s``: the second pass's seconds (None without one; compile included).
     reinitialised : (n_frames,) bool
     descriptors : tuple of descriptor.Descriptor, or None
         Each frame's descriptor, with ``keep_descriptors=True``.
@@ -62,8 +65,9 @@ def root_positions(model: Model, centroids: np.ndarray, heading: np.ndarray) -> 
 
 def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
                   progress: bool = True, pipeline: bool = True,
-                  keep_descriptors: bool = False) -> TrackResult:
-    """Track every frame of a capture, live-style (one frame at a time, no look-ahead).
+                  keep_descriptors: bool = False, settle: bool | None = None) -> TrackResult:
+    """Track every frame of a capture, live-style (one frame at a time, no look-ahead), then
+    settle front and back over the take (a second pass) if asked.
 
     Parameters
     ----------
@@ -83,6 +87,10 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
     keep_descriptors : bool
         Also return each frame's descriptor (e.g. to draw the back-mapped latent points
         without carving again).
+    settle : bool, optional
+        Track the take a second time with its sides settled (:meth:`VolumeTracker.settle`;
+        the frames' observations are kept for it, 4 bytes per surface voxel). Default:
+        ``tracker.settles`` (:attr:`TrackingParams.settle_sides` with ``front_back``).
 
     Returns
     -------
@@ -95,6 +103,9 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
     from tracker.settings import settings_of
 
     cap = capture if hasattr(capture, "iter_frames") else open_capture(capture)
+    settle = tracker.settles if settle is None else bool(settle)
+    observations: list = []  # kept for the second pass
+    usable: list[bool] = []
     settings = settings_of(tracker.model)
     capacity = settings.descriptor.capacity
     key = jax.random.key(seed)
@@ -119,6 +130,9 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
             state, est = tracker.step(state, obs, valid, key)
             est = jax.device_get(est)
             t4 = time.perf_counter()
+            if settle:
+                observations.append(obs)
+                usable.append(bool(valid))
             if valid:
                 centroids[n] = frame.descriptor.centroid
             out.append(est)
@@ -141,6 +155,18 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
         raise ValueError(f"{getattr(cap, 'root', 'capture')}: {len(out)} frames read, "
                          f"{cap.n_frames} expected")
     stacked = jax.tree.map(lambda *a: np.stack(a), *out)
+    settle_s = None
+    if settle:
+        from tracker.volume_model import stack_observations
+
+        if progress:
+            print(f"settling front and back over {cap.n_frames} frames (a second pass)",
+                  flush=True)
+        t5 = time.perf_counter()
+        _, again = tracker.settle(stack_observations(observations), np.array(usable),
+                                  stacked.heading, key)
+        stacked = jax.device_get(again)
+        settle_s = time.perf_counter() - t5
     # Frames without a hull take the last known centroid (the person stood there).
     for i in range(1, cap.n_frames):
         if np.isnan(centroids[i, 0]):
@@ -156,6 +182,7 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
         latent=np.asarray(stacked.latent, np.float64),
     )
     timings = _timings(times, pipeline, wall, cpu, cap.n_frames - 1)
+    timings["settle_s"] = settle_s
     return TrackResult(estimates=estimates, timings=timings,
                        reinitialised=np.asarray(stacked.reinitialised, bool),
                        descriptors=tuple(kept) if keep_descriptors else None)

@@ -143,6 +143,13 @@ class TrackingParams:
         alike turned by half a turn. False: one window (the seed method's).
     switch_prob : float
         The HMM's probability per frame that the side changes (default 0.005).
+    settle_sides : bool
+        With ``front_back``: a whole sequence (``run``, ``run_batch``, ``volpose track
+        --settle-sides``) is tracked twice, the second time around the first pass's headings
+        with their sides settled by the performer's own odd part over the whole take
+        (:mod:`tracker.sides`). It helps performers whose odd part keeps its sign and turns
+        round those whose limbs swing from front to back, so it is off by default
+        (docs/results.md). The live step cannot look ahead and never does this.
     back_mapping : {"neighbours", "gp"}
         Turned descriptor -> latent point: soft nearest training descriptors (default; needs
         a dense training take), or the seed method's back-mapping GP.
@@ -187,6 +194,7 @@ class TrackingParams:
     heading_term: str = "nearest"
     front_back: bool = True
     switch_prob: float = 0.005
+    settle_sides: bool = False
     back_mapping: str = "neighbours"
     neighbour_temperature: float = 0.1
     neighbour_floor: float = 0.5
@@ -224,6 +232,8 @@ class TrackingParams:
              self.heading_term),
             (isinstance(self.front_back, bool | np.bool_), "front_back must be True or False",
              self.front_back),
+            (isinstance(self.settle_sides, bool | np.bool_),
+             "settle_sides must be True or False", self.settle_sides),
             (_real(self.switch_prob) and 0 < self.switch_prob < 0.5,
              "switch_prob must be in (0, 0.5)", self.switch_prob),
             (self.back_mapping in BACK_MAPPINGS, f"back_mapping must be one of {BACK_MAPPINGS}",
@@ -248,6 +258,7 @@ class TrackingParams:
              "local_linear_ridge must be positive", self.local_linear_ridge),
         ])
         object.__setattr__(self, "front_back", bool(self.front_back))
+        object.__setattr__(self, "settle_sides", bool(self.settle_sides))
 
     @property
     def neighbour_pose(self) -> bool:

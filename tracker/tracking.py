@@ -10,8 +10,13 @@ adds the pose regression (:mod:`tracker.pose`). Three ways to use it:
 - a sequence: ``tracker.run(observations, valid, key)`` through ``lax.scan``;
 - many sequences at once: ``tracker.run_batch(...)`` through ``vmap`` (batch evaluation).
 
-Stepping frame by frame with one key gives the same numbers as ``run`` with it: the filter
-folds its frame counter into the key. :func:`tracker.live.track_capture` feeds a capture
+With :attr:`TrackingParams.settle_sides` a whole sequence (``run`` from its start,
+``run_batch``) is tracked twice: the first pass's headings have their front and back settled
+over the take (:mod:`tracker.sides`) and :meth:`VolumeTracker.settle` tracks it again around
+them. The live step has no look-ahead and is the first pass alone.
+
+Stepping frame by frame with one key gives the same numbers as ``run``'s first pass with it:
+the filter folds its frame counter into the key. :func:`tracker.live.track_capture` feeds a capture
 folder through the live step (read, carve, describe, step).
 
 Example
@@ -38,7 +43,7 @@ from tracker import pose as pose_mod
 from tracker.filter import FilterParams, FilterState, ParticleFilter
 from tracker.model_arrays import gp_probes
 from tracker.params import TrackingParams
-from tracker.volume_model import GPDMVolumeModel, VolumeObservation
+from tracker.volume_model import GPDMVolumeModel, GuidedObservation, VolumeObservation
 
 __all__ = ["TrackingParams", "FrameEstimate", "VolumeTracker"]
 
@@ -163,11 +168,45 @@ class VolumeTracker:
 
     def run(self, observations: VolumeObservation, valid, key, state: FilterState | None = None
             ) -> tuple[FilterState, FrameEstimate]:
-        """A sequence ``(n_frames, ...)`` through ``lax.scan``."""
-        valid = jnp.asarray(valid, bool)
+        """A sequence ``(n_frames, ...)`` through ``lax.scan`` (twice with
+        :attr:`TrackingParams.settle_sides`: :meth:`settle`)."""
+        valid_j = jnp.asarray(valid, bool)
+        # A sequence continued from a given belief is not settled (its start is elsewhere).
+        whole = state is None and not isinstance(observations, GuidedObservation)
         if state is None:
-            state = self.initial_state(observations, valid, key)
-        return _tracker_run(self.filter, self._pose_args, state, observations, valid, key)
+            state = self.initial_state(observations, valid_j, key)
+        out = _tracker_run(self.filter, self._pose_args, state, observations, valid_j, key)
+        if not (self.settles and whole):
+            return out
+        return self.settle(observations, valid, out[1].heading, key)
+
+    @property
+    def settles(self) -> bool:
+        """Whether whole sequences get the second pass of :attr:`TrackingParams.settle_sides`."""
+        return self.params.settle_sides and self.params.front_back
+
+    def guided(self, observations: VolumeObservation, valid, heading) -> GuidedObservation:
+        """A sequence's observations ``(n_frames, ...)`` with the headings a first pass
+        tracked, ``heading (n_frames,)`` radians, settled front to back
+        (:func:`tracker.sides.settle_sides`) as their guides."""
+        from tracker.sides import odd_part, settle_sides, settled_headings
+
+        vm = self.filter.model
+        V = np.asarray(_turned(vm, observations.keys, observations.n,
+                               jnp.asarray(heading, jnp.float32)))
+        flip = settle_sides(odd_part(V, vm.bins), np.asarray(valid, bool))
+        guide = settled_headings(np.asarray(heading, np.float64), flip)
+        return GuidedObservation(observations.keys, observations.n,
+                                 jnp.asarray(guide, jnp.float32))
+
+    def settle(self, observations: VolumeObservation, valid, heading, key
+               ) -> tuple[FilterState, FrameEstimate]:
+        """The second pass of :attr:`TrackingParams.settle_sides`: the sequence tracked again
+        with each frame's heading candidates around its settled heading (:meth:`guided`)."""
+        guided = self.guided(observations, valid, heading)
+        valid_j = jnp.asarray(valid, bool)
+        state = self.initial_state(guided, valid_j, key)
+        return _tracker_run(self.filter, self._pose_args, state, guided, valid_j, key)
 
     def initial_state(self, observations: VolumeObservation, valid, key) -> FilterState:
         """``init`` on the first valid frame of a sequence (``init_blank`` if it has none)."""
@@ -182,6 +221,15 @@ class VolumeTracker:
                   ) -> tuple[FilterState, FrameEstimate]:
         """Many sequences ``(n_seq, n_frames, ...)`` in one compiled call (``vmap`` of run)."""
         valid = np.asarray(valid, bool)
+        out = self._run_batch(observations, valid, keys)
+        if not self.settles or isinstance(observations, GuidedObservation):
+            return out
+        heading = np.asarray(out[1].heading)
+        guided = [self.guided(jax.tree.map(lambda a, b=b: a[b], observations), valid[b],
+                              heading[b]) for b in range(valid.shape[0])]
+        return self._run_batch(jax.tree.map(lambda *a: jnp.stack(a), *guided), valid, keys)
+
+    def _run_batch(self, observations, valid: np.ndarray, keys):
         states = pf_mod.stack_states([
             self.initial_state(jax.tree.map(lambda a, b=b: a[b], observations), valid[b], keys[b])
             for b in range(valid.shape[0])
@@ -197,6 +245,13 @@ class VolumeTracker:
 # -- the jitted programs ----------------------------------------------------------------------
 # The filter and the pose arguments are pytrees (arrays traced, the model static), so one
 # compiled scan serves every tracker whose arrays have the same shapes.
+
+@partial(jax.jit, static_argnums=0)
+def _turned(vm, keys, n, heading):
+    """Each frame's descriptor turned to its heading, ``(n_frames, D)``."""
+    return jax.vmap(lambda k, c, h: vm.rotated(VolumeObservation(k, c), h[None])[0])(
+        keys, n, heading)
+
 
 @jax.jit
 def _pose_jit(args, x):

@@ -30,7 +30,10 @@ by half a turn, and a window around the previous heading could never undo a fron
 mistake. So half of the candidates are centred on the previous heading and half on its
 opposite, and a two-state hidden Markov model on which side is right accumulates each side's
 evidence (its best heading term) frame after frame; the tracker turns round only when the
-accumulated evidence says so. The log-odds ride in the filter's ``aux["side"]``.
+accumulated evidence says so. The log-odds ride in the filter's ``aux["side"]``. A
+:class:`GuidedObservation` carries a heading settled over the whole take
+(:mod:`tracker.sides`): its candidates are centred on it, on its side alone, and ``reinit``
+searches the half circle around it.
 
 ``reinit`` searches the whole circle (``n_search`` headings), takes the heading with the
 smallest ``e`` and places the particles around its back-mapped point: for the first frame and
@@ -56,8 +59,8 @@ if TYPE_CHECKING:
     from descriptor.cylindrical import Descriptor
     from gpdm_jax.model import Model
 
-__all__ = ["VolumeObservation", "GPDMVolumeModel", "PAD_KEY", "observation_from_descriptor",
-           "stack_observations"]
+__all__ = ["VolumeObservation", "GuidedObservation", "GPDMVolumeModel", "PAD_KEY",
+           "observation_from_descriptor", "stack_observations"]
 
 
 class VolumeObservation(NamedTuple):
@@ -78,6 +81,30 @@ class VolumeObservation(NamedTuple):
 
 #: Padding of :attr:`VolumeObservation.keys` (sorts after every real key).
 PAD_KEY = 2**31 - 1
+
+
+class GuidedObservation(NamedTuple):
+    """A frame's :class:`VolumeObservation` with the heading it is to be tracked around (a
+    pytree): the second pass of :attr:`TrackingParams.settle_sides`.
+
+    Attributes
+    ----------
+    keys : (capacity,) int32
+    n : () int32
+        As :class:`VolumeObservation`'s.
+    guide : () float32
+        Radians about +z: the heading candidates are centred on it (one side only), and a
+        re-initialisation searches the half circle around it.
+    """
+
+    keys: jax.Array
+    n: jax.Array
+    guide: jax.Array
+
+
+def _guide(observation):
+    """The observation's guide heading, or None (a plain :class:`VolumeObservation`)."""
+    return getattr(observation, "guide", None)
 
 
 def observation_from_descriptor(descriptor: Descriptor, capacity: int | None = None
@@ -283,7 +310,9 @@ class GPDMVolumeModel:
     def log_likelihood(self, params, particles, observation, aux):
         if self.params.front_back:
             return self._ll_front_back(params, particles, observation, aux)
-        psis = aux["heading"] + jnp.asarray(self.params.psi_offsets(), aux["heading"].dtype)
+        g = _guide(observation)
+        centre = aux["heading"] if g is None else g.astype(aux["heading"].dtype)
+        psis = centre + jnp.asarray(self.params.psi_offsets(), aux["heading"].dtype)
         x_psi, e, z_psi = self.candidates(params, observation, psis)
         x_psi = x_psi.astype(particles.dtype)
         d2 = jnp.sum((particles[:, None, :] - x_psi[None, :, :]) ** 2, axis=-1)  # (n_p, n_psi)
@@ -300,8 +329,10 @@ class GPDMVolumeModel:
         return jnp.max(ll, axis=1), self._chosen(params, new_aux, z_psi, best)
 
     def _ll_front_back(self, params, particles, observation, aux):
-        # Candidates around the previous heading (side A) and around its opposite (side B).
-        h = aux["heading"]
+        # Candidates around the previous heading (side A) and around its opposite (side B);
+        # with a guide, around it, and side A is taken whatever the evidence.
+        g = _guide(observation)
+        h = aux["heading"] if g is None else g.astype(aux["heading"].dtype)
         offsets = jnp.asarray(self.params.psi_offsets(), h.dtype)
         m = offsets.shape[0]
         psis = jnp.concatenate([h + offsets, h + jnp.pi + offsets])
@@ -325,7 +356,7 @@ class GPDMVolumeModel:
         qb = jnp.logaddexp(move + la, stay + lb)
         post = (qa + score_a) - (qb + score_b)
         post = jnp.where(jnp.isfinite(post), post, odds)
-        turn = post < 0
+        turn = (post < 0) if g is None else jnp.zeros((), bool)
         side_ll = jnp.where(turn, best_b, best_a)
         support = jax.nn.logsumexp(ll, axis=0)
         best = jnp.where(turn, m + jnp.argmax(support[m:]), jnp.argmax(support[:m]))
@@ -343,7 +374,11 @@ class GPDMVolumeModel:
         psis = self.grid(aux["heading"].dtype)
         x_psi, e, z_psi = self.candidates(params, observation, psis,
                                           self.rotated_grid(observation))
-        best = jnp.argmin(e)
+        g = _guide(observation)
+        # With a guide, only the half circle around it.
+        allowed = e if g is None else jnp.where(jnp.cos(psis - g.astype(psis.dtype)) >= 0, e,
+                                                 jnp.inf)
+        best = jnp.argmin(allowed)
         centre = jnp.broadcast_to(x_psi[best].astype(aux["backmap"].dtype),
                                   (n, x_psi.shape[1]))
         # The second of three keys, as the draws have always been made (same numbers).

@@ -133,3 +133,29 @@ def test_a_plain_iterator_source(scene, pipeline):
     want = track_capture(tracker, MemoryCapture(cams, frames), seed=3, box=BOX, progress=False,
                          pipeline=pipeline)
     np.testing.assert_array_equal(got.estimates.angles, want.estimates.angles)
+
+
+def test_settle_is_the_live_pass_tracked_again(scene):
+    """``settle=True``: the live pass's headings settled and the take tracked again, the same
+    numbers as ``VolumeTracker.settle`` on the frames' observations; ``settle_s`` is timed."""
+    import jax
+
+    from descriptor.sequence import usable
+    from tracker.settings import settings_of
+    from tracker.volume_model import observation_from_descriptor, stack_observations
+
+    cams, frames, tracker = scene
+    live = track_capture(tracker, MemoryCapture(cams, frames), seed=3, box=BOX,
+                         progress=False, keep_descriptors=True, settle=False)
+    got = track_capture(tracker, MemoryCapture(cams, frames), seed=3, box=BOX,
+                        progress=False, settle=True)
+    assert live.timings["settle_s"] is None and got.timings["settle_s"] > 0
+    capacity = settings_of(tracker.model).descriptor.capacity
+    obs = stack_observations([observation_from_descriptor(d, capacity)
+                              for d in live.descriptors])
+    valid = np.array([usable(d) for d in live.descriptors])
+    assert not valid[BLANK] and valid.sum() == N_FRAMES - 1
+    _, want = tracker.settle(obs, valid, live.estimates.heading.astype(np.float32),
+                             jax.random.key(3))
+    np.testing.assert_array_equal(got.estimates.heading, np.asarray(want.heading, np.float64))
+    np.testing.assert_array_equal(got.estimates.angles, np.asarray(want.angles, np.float64))

@@ -29,7 +29,8 @@ figures is tuned on what the bench reports as test):
   and the mean tilt of the 10 training frames nearest in pose given the true pose (what any
   pose-driven tilt could reach at best).
 
-Run by hand (the captures and models are cached in DIR with the accuracy bench's)::
+Run by hand (the captures are cached in DIR with the accuracy bench's; the models are trained
+again, 0.5-1 min each here)::
 
     python -m benchmarks.probes --out DIR [--protocols chicken,salsa]
 
@@ -430,8 +431,8 @@ def main(argv=None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True,
-                   help="folder for probes.json and probes.md (captures and models are cached "
-                        "there, as the accuracy bench caches them)")
+                   help="folder for probes.json and probes.md (captures are cached there, as "
+                        "the accuracy bench caches them)")
     p.add_argument("--protocols", default=None,
                    help="comma-separated dev protocols (default: every dev protocol)")
     p.add_argument("--quick", action="store_true", help="the quick bench's settings")

@@ -16,8 +16,9 @@ motion's own front-back asymmetry changes sign within the take (an arm swinging 
 to the back and a body otherwise alike from both sides), the split can follow the pose instead
 of the side.
 
+With :attr:`TrackingParams.settle_sides` (off by default, for those limits),
 :meth:`tracker.tracking.VolumeTracker.run` then tracks the take again with each frame's
-heading candidates around the settled heading (:attr:`TrackingParams.settle_sides`).
+heading candidates around the settled heading.
 """
 
 from __future__ import annotations

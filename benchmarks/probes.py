@@ -12,7 +12,9 @@ figures is tuned on what the bench reports as test):
   ``odd LDA`` (the same with the mean whitened by the within-pose covariance of the odd part:
   how augmentation bodies differ from the training body on the same frame), ``own odd part
   (EM)`` (:func:`tracker.sides.settle_sides` over the take, started from the nearest rule's
-  sides: what ``TrackingParams.settle_sides`` does with the tracker's), ``floor``
+  sides: what ``TrackingParams.settle_sides`` does with the tracker's), ``nearest body``
+  (``nearest`` against the rows of the training body nearest the performer so far: what
+  ``TrackingParams.side_rows="nearest_body"``, the default, does), ``floor``
   (the offset of the lowest ``FLOOR_BAND`` metres of the hull from the band above, toes point
   forward: the sign of its component along the body's forward direction as the training
   capture shows it, :func:`floor_offset`), and ``dynamics`` (each side's back-mapped latent
@@ -64,8 +66,8 @@ NEIGHBOURS = 10
 
 
 def side_scores(train_V: np.ndarray, copies: np.ndarray, bins: tuple[int, int, int],
-                V_true: np.ndarray, V_turned: np.ndarray, *, shrink: float = 0.1
-                ) -> dict[str, np.ndarray]:
+                V_true: np.ndarray, V_turned: np.ndarray, *, shrink: float = 0.1,
+                bodies: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-frame front/back evidence of the descriptor-only rules, positive where a rule
     prefers the true side.
 
@@ -81,6 +83,11 @@ def side_scores(train_V: np.ndarray, copies: np.ndarray, bins: tuple[int, int, i
         Test descriptors turned to the true heading, and to it plus a half turn.
     shrink : float
         Shrinkage of the within-pose covariance towards its mean variance (``odd LDA``).
+    bodies : (N,) int, optional
+        The body each row shows (:func:`tracker.model_arrays.row_bodies`); with it, the rule
+        ``nearest body``: ``nearest`` against the rows of the body whose nearest distance
+        (the better of the two sides), summed over the frames so far, is least, as
+        ``TrackingParams.side_rows="nearest_body"`` weighs the tracker's sides.
 
     Returns
     -------
@@ -94,10 +101,13 @@ def side_scores(train_V: np.ndarray, copies: np.ndarray, bins: tuple[int, int, i
     """
     T = np.asarray(train_V, np.float64)
 
-    def nearest(V):
+    def distances(V):
         V = np.asarray(V, np.float64)
-        d2 = (V * V).sum(1)[:, None] - 2.0 * V @ T.T + (T * T).sum(1)[None, :]
-        return np.maximum(d2, 0.0).min(axis=1)
+        return np.maximum((V * V).sum(1)[:, None] - 2.0 * V @ T.T + (T * T).sum(1)[None, :],
+                          0.0)
+
+    def nearest(V):
+        return distances(V).min(axis=1)
 
     A, a = odd_part(T, bins), odd_part(V_true, bins)
     mu = A.mean(axis=0)
@@ -112,8 +122,17 @@ def side_scores(train_V: np.ndarray, copies: np.ndarray, bins: tuple[int, int, i
     # pass gives it sides.
     start = np.where(near < 0, -1.0, 1.0)
     em = start * np.where(settle_sides(start[:, None] * a, np.ones(len(a), bool)), -1.0, 1.0)
-    return {"nearest": near, "odd mean": a @ mu, "odd LDA": a @ np.linalg.solve(S, mu),
-            "own odd part (EM)": em}
+    out = {"nearest": near, "odd mean": a @ mu, "odd LDA": a @ np.linalg.solve(S, mu),
+           "own odd part (EM)": em}
+    if bodies is not None:
+        b = np.asarray(bodies)
+        g = np.arange(b.max() + 1)
+        per = [np.stack([d[:, b == k].min(axis=1) for k in g], axis=1)
+               for d in (distances(V_true), distances(V_turned))]  # (n, G) each
+        chosen = np.argmin(np.cumsum(np.minimum(*per), axis=0), axis=1)
+        rows = np.arange(len(chosen))
+        out["nearest body"] = per[1][rows, chosen] - per[0][rows, chosen]
+    return out
 
 
 def floor_offset(points: np.ndarray, band: tuple[float, float] = FLOOR_BAND) -> np.ndarray:
@@ -250,7 +269,7 @@ def _probe_capture(model, vm, arrays, train_truths, test, points) -> dict[str, A
 
     import mocap
     from tracker._kernels import gp_mean
-    from tracker.model_arrays import backmap_targets
+    from tracker.model_arrays import backmap_targets, row_bodies
     from tracker.volume_model import VolumeObservation
 
     train_V = np.asarray(model.backmap.X, np.float64)
@@ -267,7 +286,7 @@ def _probe_capture(model, vm, arrays, train_truths, test, points) -> dict[str, A
 
     # Front/back: descriptor rules, then the floor band against the training capture's own
     # mean direction of it in the body frame.
-    scores = side_scores(train_V, copies, vm.bins, V[:, 0], V[:, 1])
+    scores = side_scores(train_V, copies, vm.bins, V[:, 0], V[:, 1], bodies=row_bodies(model))
     off = np.array([floor_offset(p) for p in points["test"]])
     scores["floor"] = _body_frame(off, heading) @ points["train_direction"]
     out["front_back_wrong_pct"] = {k: _windowed_wrong(s, ok) for k, s in scores.items()}

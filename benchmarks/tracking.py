@@ -214,7 +214,7 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
     from descriptor.cylindrical import describe
     from descriptor.sequence import usable
     from gpdm_jax.model import Model
-    from tracker.model_arrays import model_arrays
+    from tracker.model_arrays import model_arrays, row_bodies
     from tracker.settings import settings_of
     from tracker.tracking import TrackingParams, VolumeTracker
     from tracker.volume_model import observation_from_descriptor, stack_observations
@@ -233,8 +233,9 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
     tp = TrackingParams(n_particles=n_particles, n_psi=n_psi, front_back=False,
                         back_mapping="gp", pose_estimate="mean", gp_tolerance=None)
     default_tracker = VolumeTracker(model, tp_default)
-    # The previous release's default: the neighbours' pose latent as their weighted mean.
-    mean_fit_tracker = VolumeTracker(model, replace(tp_default, neighbour_pose_fit="mean"))
+    # The previous release's default: the front-back evidence against every training row
+    # (the same computation on a model with one body, e.g. this benchmark's own fit).
+    all_rows_tracker = VolumeTracker(model, replace(tp_default, side_rows="all"))
     tracker = VolumeTracker(model, tp)
     dp = settings_of(model).descriptor
     u = _u(seed)
@@ -275,7 +276,7 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
 
     state, compile_step, step_ms, cpu_step, heading, heading_err = live(tracker)
     _, d_compile, d_ms, d_cpu, _, d_err = live(default_tracker)
-    _, m_compile, m_ms, m_cpu, _, _ = live(mean_fit_tracker)
+    _, m_compile, m_ms, m_cpu, _, _ = live(all_rows_tracker)
 
     # (2) plain numpy, same arrays, same frame.
     p = model_arrays(model, tp)
@@ -348,11 +349,12 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
                          "config": "volpose default: soft-neighbour back-mapping, front-back "
                                    "windows + HMM, pose averaged over 50 particles drawn "
                                    "from the weights"},
-        "step_mean_fit": {"compile_s": m_compile, "median_ms": m_ms, "fps": 1e3 / m_ms,
+        "step_all_rows": {"compile_s": m_compile, "median_ms": m_ms, "fps": 1e3 / m_ms,
                           "cpu_ms_per_frame": 1e3 * m_cpu, "frames": n_frames,
-                          "config": "volpose default with neighbour_pose_fit='mean' (the "
-                                    "neighbours' weighted pose latent, no local fit)"},
-        "step_default_over_mean_fit_ms": d_ms / m_ms,
+                          "config": "volpose default with side_rows='all' (the front-back "
+                                    "evidence against every training row)"},
+        "training_bodies": int(row_bodies(model).max()) + 1,
+        "step_default_over_all_rows_ms": d_ms / m_ms,
         "numpy_loop": {"median_ms": numpy_ms, "fps": 1e3 / numpy_ms,
                        "cpu_ms_per_frame": 1e3 * cpu_np, "frames": numpy_frames},
         "speedup_step_vs_numpy": numpy_ms / step_ms,
@@ -369,9 +371,9 @@ def _table(r: dict) -> str:
         ("step, volpose default (jitted)", f"{r['step_default']['compile_s']:.2f}",
          r["step_default"]["median_ms"], r["step_default"]["fps"],
          r["step_default"]["cpu_ms_per_frame"]),
-        ("step, default, mean fit (jitted)", f"{r['step_mean_fit']['compile_s']:.2f}",
-         r["step_mean_fit"]["median_ms"], r["step_mean_fit"]["fps"],
-         r["step_mean_fit"]["cpu_ms_per_frame"]),
+        ("step, default, all rows (jitted)", f"{r['step_all_rows']['compile_s']:.2f}",
+         r["step_all_rows"]["median_ms"], r["step_all_rows"]["fps"],
+         r["step_all_rows"]["cpu_ms_per_frame"]),
         ("step, seed-shaped (jitted)", f"{r['step']['compile_s']:.2f}", r["step"]["median_ms"],
          r["step"]["fps"], r["step"]["cpu_ms_per_frame"]),
         ("numpy per-particle/azimuth loop", "-", r["numpy_loop"]["median_ms"],
@@ -397,8 +399,9 @@ def _table(r: dict) -> str:
               f"log-likelihoods agree to {r['check']['max_abs_log_lik_diff_jax_vs_numpy']:.1e}); "
               f"median heading error {r['check']['median_heading_error_deg']:.1f} deg; "
               f"describe {r['describe_ms_per_frame']:.2f} ms/frame (not in the step)",
-              f"default step (local-linear neighbour pose) over the mean fit's: "
-              f"{r['step_default_over_mean_fit_ms']:.2f}x the time per frame (same run)"]
+              f"default step (front-back evidence from the nearest of "
+              f"{r['training_bodies']} training bodies) over all rows': "
+              f"{r['step_default_over_all_rows_ms']:.2f}x the time per frame (same run)"]
     return "\n".join(lines)
 
 

@@ -26,6 +26,26 @@ def test_side_scores_by_hand():
     assert s["own odd part (EM)"] == pytest.approx([1.0])
 
 
+def test_side_scores_nearest_body_by_hand():
+    # bins (1, 2, 1). Body 0's row [1, 0] is nearest the turned view; body 1's row [0, 3]
+    # is nearer the true view [0, 2] than to the turned one [2, 0].
+    train = np.array([[1.0, 0.0], [0.0, 3.0]])
+    V = np.array([[0.0, 2.0], [0.0, 2.0]])
+    turned = V[:, ::-1]
+    s = P.side_scores(train, np.array([0, 1]), (1, 2, 1), V, turned, bodies=np.array([0, 1]))
+    # Every row: turned 1 from [1, 0], true 1 from [0, 3]: no preference.
+    np.testing.assert_allclose(s["nearest"], [0.0, 0.0])
+    # Body 0 (best of the sides: 1) against body 1 (1): a tie goes to body 0, whose rows put
+    # the true view 5 away and the turned one 1 away: -4.
+    np.testing.assert_allclose(s["nearest body"], [-4.0, -4.0])
+    # Body 1's row at [0, 2.2] (true view 0.04 away, turned 8.84) is nearer than body 0's
+    # best (1): it is chosen and prefers the true side.
+    s = P.side_scores(np.array([[1.0, 0.0], [0.0, 2.2]]), np.array([0, 1]), (1, 2, 1), V,
+                      turned, bodies=np.array([0, 1]))
+    np.testing.assert_allclose(s["nearest body"], [8.84 - 0.04] * 2, rtol=1e-12)
+    assert "nearest body" not in P.side_scores(train, np.array([0, 1]), (1, 2, 1), V, turned)
+
+
 def test_side_scores_whiten_by_the_within_pose_spread():
     # Frame 0 and its copy on another body differ only in the second odd value, so that one
     # is nuisance: the LDA leans on the first, where the mean odd part is small.

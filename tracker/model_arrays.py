@@ -12,7 +12,9 @@ model:
   training descriptor to the nearest one at least :data:`NEAR_GAP` frames away (consecutive
   frames are near-duplicates); for the ``"variance"`` term, the median observation variance
   one typical step away from the training points;
-- the noise levels in units of ``s / sqrt(q)`` per latent dimension.
+- the noise levels in units of ``s / sqrt(q)`` per latent dimension;
+- with :attr:`TrackingParams.side_by_body`, ``row_body`` ``(N,)``: the body each training
+  row shows (:func:`row_bodies`).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from tracker._kernels import mean_gp, variance_gp
 from tracker.params import TrackingParams
 
 __all__ = ["model_arrays", "gp_probes", "latent_steps", "neighbour_poses", "backmap_targets",
-           "NEAR_GAP"]
+           "row_bodies", "NEAR_GAP"]
 
 #: Frames closer than this in time are not "other moments" when scaling the heading term.
 NEAR_GAP = 10
@@ -79,7 +81,27 @@ def model_arrays(model: Model, params: TrackingParams, *, probes: np.ndarray | N
         "w": f64(params.w_scale * e0),
         "dyn_sigma": f64(params.dynamics_noise * s / math.sqrt(X.shape[1])),
         "reinit_sigma": f64(params.reinit_noise * s / math.sqrt(X.shape[1])),
+        **({"row_body": jnp.asarray(row_bodies(model), jnp.int32)} if params.side_by_body
+           else {}),
     }
+
+
+def row_bodies(model: Model) -> np.ndarray:
+    """The body each training row of the back-mapping shows, ``(N,)`` int: 0 for the training
+    captures' own rows, ``1, 2, ...`` for each augmentation body (in the order of the model's
+    ``metadata["training"]["augment"]["bodies"]``). A model whose metadata does not say
+    (trained before it was recorded) has one body: every row 0."""
+    n_rows = int(np.asarray(model.backmap.X).shape[0])
+    n_own = int(np.asarray(model.gpdm.latent).shape[0])
+    runs = model.metadata.get("training", {}).get("augment", {}).get("row_bodies")
+    if runs is None:
+        return np.zeros(n_rows, int)
+    extra = np.concatenate([np.full(int(c), int(v)) for v, c in runs]) if runs else \
+        np.zeros(0, int)
+    if n_own + len(extra) != n_rows:
+        raise ValueError(f"model metadata: row_bodies covers {len(extra)} augmentation rows, "
+                         f"the back-mapping has {n_rows - n_own}; the model file is damaged")
+    return np.r_[np.zeros(n_own, int), extra]
 
 
 def latent_steps(model: Model) -> tuple[float, np.ndarray]:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["TrainingParams", "TrackingParams", "OPTIMISERS", "HEADING_TERMS", "BACK_MAPPINGS",
-           "POSE_ESTIMATES", "NEIGHBOUR_POSE_FITS"]
+           "POSE_ESTIMATES", "NEIGHBOUR_POSE_FITS", "SIDE_ROWS"]
 
 #: GPDM optimisers (:func:`gpdm_jax._optim.make_solver`).
 OPTIMISERS = ("lbfgs", "bfgs", "cg", "gd")
@@ -25,6 +25,8 @@ OPTIMISERS = ("lbfgs", "bfgs", "cg", "gd")
 HEADING_TERMS = ("nearest", "variance")
 #: How a turned descriptor becomes a latent point (:mod:`tracker.volume_model`).
 BACK_MAPPINGS = ("neighbours", "gp")
+#: Which training rows weigh the front-back evidence (:mod:`tracker.volume_model`).
+SIDE_ROWS = ("nearest_body", "all")
 #: How the particle cloud becomes a pose (:mod:`tracker.pose`).
 POSE_ESTIMATES = ("particles", "mean")
 #: How the soft neighbours' rows become a pose latent (:mod:`tracker.volume_model`).
@@ -143,6 +145,15 @@ class TrackingParams:
         alike turned by half a turn. False: one window (the seed method's).
     switch_prob : float
         The HMM's probability per frame that the side changes (default 0.005).
+    side_rows : {"nearest_body", "all"}
+        With ``front_back`` and the ``"nearest"`` heading term: which training rows a side's
+        evidence (and a re-initialisation's heading) is measured against. ``"nearest_body"``:
+        the rows of the one training body (the training capture's own, or one augmentation
+        body, each in its clothes) that has been nearest to the performer over the frames so
+        far, so that the performer is compared with the body and costume most like theirs
+        (default); ``"all"``: every row (the previous default). The particles' weights use
+        every row either way. A model without augmentation bodies, or trained before the rows'
+        bodies were recorded, has one body: the two are the same.
     settle_sides : bool
         With ``front_back``: a whole sequence (``run``, ``run_batch``, ``volpose track
         --settle-sides``) is tracked twice, the second time around the first pass's headings
@@ -194,6 +205,7 @@ class TrackingParams:
     heading_term: str = "nearest"
     front_back: bool = True
     switch_prob: float = 0.005
+    side_rows: str = "nearest_body"
     settle_sides: bool = False
     back_mapping: str = "neighbours"
     neighbour_temperature: float = 0.1
@@ -232,6 +244,8 @@ class TrackingParams:
              self.heading_term),
             (isinstance(self.front_back, bool | np.bool_), "front_back must be True or False",
              self.front_back),
+            (self.side_rows in SIDE_ROWS, f"side_rows must be one of {SIDE_ROWS}",
+             self.side_rows),
             (isinstance(self.settle_sides, bool | np.bool_),
              "settle_sides must be True or False", self.settle_sides),
             (_real(self.switch_prob) and 0 < self.switch_prob < 0.5,
@@ -264,6 +278,13 @@ class TrackingParams:
     def neighbour_pose(self) -> bool:
         """Whether the output pose blends in the soft neighbours' pose latent."""
         return self.back_mapping == "neighbours" and self.neighbour_pose_weight > 0
+
+    @property
+    def side_by_body(self) -> bool:
+        """Whether the front-back evidence is measured against the nearest body's rows alone
+        (:attr:`side_rows`; it needs ``front_back`` and the ``"nearest"`` heading term)."""
+        return self.front_back and self.heading_term == "nearest" and \
+            self.side_rows == "nearest_body"
 
     def psi_offsets(self) -> tuple[float, ...]:
         """Candidates relative to the previous heading, radians (with ``front_back``: those of

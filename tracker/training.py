@@ -238,7 +238,8 @@ def train(captures: Sequence, params: TrainingParams | None = None, *,
             for n, c in enumerate(captures)]
     descriptors, poses = [], []
     extra_V, extra_index = [], []  # augmented descriptors and the training row each copies
-    row = 0
+    extra_body = []  # the body of each augmented row: 1, 2, ... over all captures' bodies
+    row, first_body = 0, 1
     for d in data:
         for a, b in d.segments():
             descriptors.append(d.descriptors[a:b])
@@ -247,7 +248,9 @@ def train(captures: Sequence, params: TrainingParams | None = None, *,
                 keep = np.flatnonzero(d.augmented_valid[k, a:b])
                 extra_V.append(d.augmented[k, a:b][keep])
                 extra_index.append(row + keep)
+                extra_body.append(np.full(len(keep), first_body + k))
             row += b - a
+        first_body += len(d.bodies)
     if not descriptors:
         raise ValueError("no run of 3 or more usable frames in the training captures")
     extra = ((np.concatenate(extra_V), np.concatenate(extra_index)) if extra_V else None)
@@ -266,6 +269,7 @@ def train(captures: Sequence, params: TrainingParams | None = None, *,
                 "frame_stride": params.augment_stride,
                 "bodies": [{"scale": b.scale, "leg": b.leg, "arm": b.arm, "girth": b.girth,
                             "clothing": cl} for d in data for b, cl in d.bodies],
+                "row_bodies": _runs(np.concatenate(extra_body) if extra_body else []),
             },
         },
     }
@@ -275,6 +279,18 @@ def train(captures: Sequence, params: TrainingParams | None = None, *,
                       backmap_extra=extra, progress=progress)
     _warn_if_not_converged(model, params)
     return model
+
+
+def _runs(values) -> list[list[int]]:
+    """``values`` as ``[value, count]`` runs: the body of each augmentation row, short enough
+    for the model file's metadata (:func:`tracker.model_arrays.row_bodies` reads it back)."""
+    out: list[list[int]] = []
+    for v in np.asarray(values, int).tolist():
+        if out and out[-1][0] == v:
+            out[-1][1] += 1
+        else:
+            out.append([v, 1])
+    return out
 
 
 def _warn_if_not_converged(model, params: TrainingParams) -> None:

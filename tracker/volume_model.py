@@ -30,14 +30,21 @@ by half a turn, and a window around the previous heading could never undo a fron
 mistake. So half of the candidates are centred on the previous heading and half on its
 opposite, and a two-state hidden Markov model on which side is right accumulates each side's
 evidence (its best heading term) frame after frame; the tracker turns round only when the
-accumulated evidence says so. The log-odds ride in the filter's ``aux["side"]``. A
+accumulated evidence says so. The log-odds ride in the filter's ``aux["side"]``. With
+:attr:`TrackingParams.side_rows` ``"nearest_body"`` a side's evidence is its best heading term
+against the rows of one training body: of the training capture's own body and each
+augmentation body (each in its clothes), the one whose nearest row has been nearest to the
+performer, summed over the frames so far (``aux["bodies"]``). A body in other clothes than the
+performer's can resemble the performer turned round more than the right way round; the
+nearest body is the one whose asymmetries are most like the performer's. A
 :class:`GuidedObservation` carries a heading settled over the whole take
 (:mod:`tracker.sides`): its candidates are centred on it, on its side alone, and ``reinit``
 searches the half circle around it.
 
 ``reinit`` searches the whole circle (``n_search`` headings), takes the heading with the
-smallest ``e`` and places the particles around its back-mapped point: for the first frame and
-whenever the tracker has lost the person.
+smallest ``e`` (with ``"nearest_body"``: against that body's rows) and places the particles
+around its back-mapped point: for the first frame and whenever the tracker has lost the
+person.
 
 :meth:`GPDMVolumeModel.from_model` builds the model and its arrays from a trained model file
 (:mod:`tracker.model_arrays`).
@@ -175,7 +182,8 @@ class GPDMVolumeModel:
         trackers that differ in them share one compiled program."""
         p = self.params
         return (self.bins, p.n_particles, p.psi_offsets(), p.n_search, p.heading_term,
-                p.front_back, p.switch_prob, p.back_mapping, p.neighbour_temperature,
+                p.front_back, p.switch_prob, p.side_by_body, p.back_mapping,
+                p.neighbour_temperature,
                 p.neighbour_pose, p.neighbour_pose_fit, p.local_linear_k, p.local_linear_ridge)
 
     def __eq__(self, other: object) -> bool:
@@ -253,8 +261,10 @@ class GPDMVolumeModel:
         ``neighbour_pose``, what the chosen candidate's pose latent is made from (else None):
         the neighbours' weighted pose latents ``(n_psi, k)`` (``neighbour_pose_fit="mean"``)
         or the turned descriptors and their squared distances to the training rows
-        (``"local_linear"``: :meth:`_chosen` fits the chosen one alone). ``V``: the turned
-        descriptors, if the caller has them (:meth:`rotated_grid`)."""
+        (``"local_linear"``: :meth:`_chosen` fits the chosen one alone), and with
+        :attr:`TrackingParams.side_by_body` the squared distances to every training row
+        ``(n_psi, N)`` (else None) for :func:`_nearest_body`. ``V``: the turned descriptors,
+        if the caller has them (:meth:`rotated_grid`)."""
         V = (self.rotated(observation, psis) if V is None else V).astype(jnp.float32)
         d2 = nearest = z_psi = None
         p = self.params
@@ -282,7 +292,7 @@ class GPDMVolumeModel:
             e = gp_variance(params["obs_var"], x_psi).astype(jnp.float32)
         else:
             e = nearest
-        return x_psi, e, z_psi
+        return x_psi, e, z_psi, (d2 if p.side_by_body else None)
 
     def _chosen(self, params, aux, z_psi, best):
         """``aux`` with the chosen candidate's neighbour pose latent, if the model keeps one
@@ -313,7 +323,7 @@ class GPDMVolumeModel:
         g = _guide(observation)
         centre = aux["heading"] if g is None else g.astype(aux["heading"].dtype)
         psis = centre + jnp.asarray(self.params.psi_offsets(), aux["heading"].dtype)
-        x_psi, e, z_psi = self.candidates(params, observation, psis)
+        x_psi, e, z_psi, _ = self.candidates(params, observation, psis)
         x_psi = x_psi.astype(particles.dtype)
         d2 = jnp.sum((particles[:, None, :] - x_psi[None, :, :]) ** 2, axis=-1)  # (n_p, n_psi)
         ll = -d2 / params["nu"] - (e / params["w"])[None, :]
@@ -336,16 +346,23 @@ class GPDMVolumeModel:
         offsets = jnp.asarray(self.params.psi_offsets(), h.dtype)
         m = offsets.shape[0]
         psis = jnp.concatenate([h + offsets, h + jnp.pi + offsets])
-        x_psi, e, z_psi = self.candidates(params, observation, psis)
+        x_psi, e, z_psi, rows_d2 = self.candidates(params, observation, psis)
         x_psi = x_psi.astype(particles.dtype)
         d2 = jnp.sum((particles[:, None, :] - x_psi[None, :, :]) ** 2, axis=-1)  # (n_p, 2m)
         ll = (-d2 / params["nu"] - (e / params["w"])[None, :]).astype(particles.dtype)
         best_a, best_b = jnp.max(ll[:, :m], axis=1), jnp.max(ll[:, m:], axis=1)
         # A side's evidence is how well the volume turned to it looks like a training volume:
         # the heading term alone. (The particles' distance term would favour whichever side
-        # they have been following, right or wrong.)
-        score_a = -jnp.min(e[:m]) / params["w"]
-        score_b = -jnp.min(e[m:]) / params["w"]
+        # they have been following, right or wrong.) With side_rows="nearest_body", only the
+        # rows of the body nearest the performer so far count: a body in other clothes can
+        # look more like the performer turned round.
+        new_aux = dict(aux)
+        e_side = e
+        if rows_d2 is not None:
+            e_side, new_aux["bodies"] = _nearest_body(aux["bodies"], rows_d2,
+                                                      params["row_body"])
+        score_a = -jnp.min(e_side[:m]) / params["w"]
+        score_b = -jnp.min(e_side[m:]) / params["w"]
         # HMM forward step on the side: prior from the previous log-odds and the switching
         # probability, then this frame's evidence.
         odds = aux["side"].astype(particles.dtype)
@@ -360,7 +377,6 @@ class GPDMVolumeModel:
         side_ll = jnp.where(turn, best_b, best_a)
         support = jax.nn.logsumexp(ll, axis=0)
         best = jnp.where(turn, m + jnp.argmax(support[m:]), jnp.argmax(support[:m]))
-        new_aux = dict(aux)
         new_aux.update(
             heading=_wrap(psis[best]).astype(h.dtype),
             backmap=x_psi[best].astype(aux["backmap"].dtype),
@@ -372,12 +388,18 @@ class GPDMVolumeModel:
     def reinit(self, params, observation, aux, key):
         n = self.n_particles
         psis = self.grid(aux["heading"].dtype)
-        x_psi, e, z_psi = self.candidates(params, observation, psis,
-                                          self.rotated_grid(observation))
+        x_psi, e, z_psi, rows_d2 = self.candidates(params, observation, psis,
+                                                   self.rotated_grid(observation))
+        e_side = e
+        if rows_d2 is not None:
+            # The heading (and so the side) against the nearest body's rows, as the side's
+            # evidence is weighed; this frame is added to the bodies' totals by the weighing
+            # that follows a re-initialisation, not here.
+            e_side, _ = _nearest_body(aux["bodies"], rows_d2, params["row_body"])
         g = _guide(observation)
         # With a guide, only the half circle around it.
-        allowed = e if g is None else jnp.where(jnp.cos(psis - g.astype(psis.dtype)) >= 0, e,
-                                                 jnp.inf)
+        allowed = e_side if g is None else jnp.where(
+            jnp.cos(psis - g.astype(psis.dtype)) >= 0, e_side, jnp.inf)
         best = jnp.argmin(allowed)
         centre = jnp.broadcast_to(x_psi[best].astype(aux["backmap"].dtype),
                                   (n, x_psi.shape[1]))
@@ -388,7 +410,8 @@ class GPDMVolumeModel:
         # The side's log-odds start from this frame alone: the best heading against its
         # opposite, by the heading term.
         opposite = jnp.mod(best + self.n_search // 2, self.n_search)
-        odds = jnp.abs(e[opposite] - e[best]) / params["w"] if self.n_search % 2 == 0 else 0.0
+        odds = (jnp.abs(e_side[opposite] - e_side[best]) / params["w"]
+                if self.n_search % 2 == 0 else 0.0)
         new_aux = dict(aux)
         new_aux.update(
             heading=_wrap(psis[best]).astype(aux["heading"].dtype),
@@ -397,6 +420,26 @@ class GPDMVolumeModel:
             side=jnp.asarray(odds).astype(aux["side"].dtype),
         )
         return particles, self._chosen(params, new_aux, z_psi, best)
+
+
+def _nearest_body(totals, d2, row_body):
+    """The candidates' squared distances to the nearest body's rows ``(n_psi,)`` and the
+    bodies' running totals with this frame added ``(G,)``.
+
+    ``totals``: each body's nearest squared distance summed over the frames so far;
+    ``d2``: this frame's candidates' squared distances to every row ``(n_psi, N)``;
+    ``row_body``: each row's body ``(N,)``. A body's distance this frame is its best over the
+    candidates of both sides, so the choice of body does not lean to either side. Two passes
+    over ``d2`` whatever the number of bodies: the best over the candidates first, then the
+    chosen body's rows.
+    """
+    bodies = jnp.arange(totals.shape[0], dtype=row_body.dtype)
+    best = jnp.min(d2, axis=0)  # (N,)
+    per_body = jnp.min(jnp.where(row_body[None, :] == bodies[:, None], best[None, :], jnp.inf),
+                       axis=1)
+    totals = totals + per_body.astype(totals.dtype)
+    mine = row_body == jnp.argmin(totals).astype(row_body.dtype)
+    return jnp.min(jnp.where(mine[None, :], d2, jnp.inf), axis=1), totals
 
 
 def _wrap(angle):

@@ -27,6 +27,7 @@ from tracker.settings import ModelSettings, params_from_dict, params_to_dict, se
     (TrackingParams, {"psi_window": 4.0}, "psi_window"),
     (TrackingParams, {"switch_prob": 0.5}, "switch_prob"),
     (TrackingParams, {"back_mapping": "knn"}, "back_mapping"),
+    (TrackingParams, {"side_rows": "nearest"}, "side_rows"),
     (TrackingParams, {"pose_samples": 0}, "pose_samples"),
     (TrackingParams, {"neighbour_pose_weight": 1.5}, "neighbour_pose_weight"),
     (TrackingParams, {"nu_scale": float("nan")}, "nu_scale"),

@@ -311,7 +311,8 @@ def test_front_back_likelihood(heading, odds):
     X = np.asarray(model.gpdm.latent)
     particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
     aux = {"heading": jnp.float32(heading), "backmap": jnp.zeros(3, jnp.float32),
-           "variance": jnp.float32(0.0), "side": jnp.float32(odds)}
+           "variance": jnp.float32(0.0), "side": jnp.float32(odds),
+           "bodies": jnp.zeros(1, jnp.float32)}  # the toy has one body: every row
     ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, aux)
 
     nu, w, p = float(params["nu"]), float(params["w"]), vm.params.switch_prob
@@ -338,6 +339,99 @@ def test_front_back_likelihood(heading, odds):
     np.testing.assert_allclose(float(new_aux["side"]), abs(post), rtol=1e-3, atol=1e-3)
     if heading > 3:  # started turned round: the evidence turns it unless the prior is certain
         assert (post < 0) == (odds < 10)
+
+
+def test_nearest_body_by_hand():
+    from tracker.volume_model import _nearest_body
+
+    # Two candidates, five rows of three bodies (rows 0 and 3: body 0; 1 and 4: body 1; 2:
+    # body 2). Per body, the best over candidates and rows: 1, 2, 0.5; with the totals so
+    # far (0, 0, 2) that is 1, 2, 2.5: body 0 is the nearest, its rows 0 and 3.
+    d2 = jnp.asarray([[1.0, 2.0, 0.5, 7.0, 9.0], [3.0, 4.0, 6.0, 1.5, 2.5]])
+    row_body = jnp.asarray([0, 1, 2, 0, 1], jnp.int32)
+    e, totals = _nearest_body(jnp.asarray([0.0, 0.0, 2.0]), d2, row_body)
+    np.testing.assert_allclose(np.asarray(totals), [1.0, 2.0, 2.5])
+    np.testing.assert_allclose(np.asarray(e), [1.0, 1.5])
+    # From nothing, body 2 has this frame's nearest row.
+    e, _ = _nearest_body(jnp.zeros(3), d2, row_body)
+    np.testing.assert_allclose(np.asarray(e), [0.5, 6.0])
+
+
+@pytest.mark.parametrize(("heading", "totals"), [(0.25, (0.0, 0.0)), (0.25 + np.pi, (0.0, 0.0)),
+                                                 (0.25, (0.0, 1e6)), (0.25, (1e6, 0.0))])
+def test_front_back_evidence_from_the_nearest_body(heading, totals):
+    """``side_rows="nearest_body"``: the side's evidence is the heading term against the rows
+    of the body whose nearest distance, summed over the frames so far and this one, is least;
+    the particles are still weighed against every row. The toy has one body, so two are
+    made by hand (the first training cycle and the second), and the reference is worked out
+    in numpy as test_front_back_likelihood's."""
+    from dataclasses import replace
+
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, front_back=True,
+                                                 side_rows="nearest_body"))
+    vm, params = tracker.filter.model, dict(tracker.filter.params)
+    np.testing.assert_array_equal(params["row_body"], np.zeros(N_TRAIN))
+    bodies = np.repeat([0, 1], N_TRAIN // 2)
+    params["row_body"] = jnp.asarray(bodies, jnp.int32)
+    model = toy_model()
+    d = toy_descriptor(2.0, 0.3)
+    obs = observation_from_descriptor(d)
+    rng = np.random.default_rng(2)
+    X = np.asarray(model.gpdm.latent)
+    particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
+    aux = {"heading": jnp.float32(heading), "backmap": jnp.zeros(3, jnp.float32),
+           "variance": jnp.float32(0.0), "side": jnp.float32(0.0),
+           "bodies": jnp.asarray(totals, jnp.float32)}
+    ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, aux)
+
+    nu, w, p = float(params["nu"]), float(params["w"]), vm.params.switch_prob
+    train_V = np.asarray(model.backmap.X)
+    offsets = np.asarray(vm.params.psi_offsets(), np.float32)
+    sides, per_body = [], []
+    for base in (np.float32(heading), np.float32(heading) + np.float32(np.pi)):
+        psis = base + offsets
+        ref, es = np.zeros((16, len(psis))), []
+        for j, psi in enumerate(psis):
+            V = rotate(d, [-float(psi)])[0].astype(np.float64)
+            x_psi = model.descriptor_to_latent(V[None])[0][0]
+            d2 = np.sum((train_V - V) ** 2, axis=1)
+            es.append([d2[bodies == g].min() for g in range(2)])
+            ref[:, j] = -np.sum((particles - x_psi) ** 2, axis=1) / nu - d2.min() / w
+        sides.append((psis, ref))
+        per_body.append(np.array(es))
+    total = np.asarray(totals) + np.minimum(per_body[0].min(0), per_body[1].min(0))
+    g = int(np.argmin(total))
+    score = [-per_body[0][:, g].min() / w, -per_body[1][:, g].min() / w]
+    la, lb = -np.log1p(np.exp(-0.0)), -np.log1p(np.exp(0.0))
+    qa = np.logaddexp(np.log1p(-p) + la, np.log(p) + lb)
+    qb = np.logaddexp(np.log(p) + la, np.log1p(-p) + lb)
+    post = (qa + score[0]) - (qb + score[1])
+    psis, ref = sides[int(post < 0)]
+    np.testing.assert_allclose(np.asarray(ll), ref.max(axis=1), rtol=1e-4, atol=1e-4)
+    best = np.argmax(np.log(np.sum(np.exp(ref - ref.max()), axis=0)))
+    assert angle_error(new_aux["heading"], psis[best]) < 1e-4
+    np.testing.assert_allclose(float(new_aux["side"]), abs(post), rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(new_aux["bodies"]), total, rtol=1e-5)
+
+
+def test_reinit_with_the_nearest_body():
+    """With ``side_rows="nearest_body"`` a re-initialisation searches the circle against the
+    nearest body's rows: the toy's one body is every row, so it finds what the default finds,
+    and it leaves the bodies' totals to the weighing that follows it."""
+    from dataclasses import replace
+
+    plain = toy_tracker()
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, side_rows="nearest_body"))
+    obs = observation_from_descriptor(toy_descriptor(0.7 + 1.3, 1.3))
+    aux = tracker.initial_aux()
+    assert aux["bodies"].shape == (1,)
+    aux["bodies"] = jnp.asarray([5.0], jnp.float32)
+    _, a = tracker.filter.model.reinit(tracker.filter.params, obs, aux, jax.random.key(3))
+    _, b = plain.filter.model.reinit(plain.filter.params, obs, plain.initial_aux(),
+                                     jax.random.key(3))
+    assert float(a["heading"]) == float(b["heading"])
+    assert float(a["side"]) == pytest.approx(float(b["side"]), rel=1e-6)
+    assert float(a["bodies"][0]) == 5.0
 
 
 @pytest.mark.parametrize("psi", [0.0, 1.3, -2.4, 3.0])

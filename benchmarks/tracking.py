@@ -3,7 +3,12 @@
 A real-sized model (``fit_model`` on 350 frames of 160-D descriptors, latent dimension 6, a
 small iteration budget; or ``--model FILE``) tracks a procedural performer (a point cloud whose
 limbs move with one phase, described by :func:`descriptor.describe`) with 200 particles and 16
-azimuth candidates. Timed, in the same run:
+azimuth candidates. A model trained on a studio's capture does not know that performer: it
+loses it and re-initialises (a search of the whole circle) on most frames, which is not what a
+live step costs. So with ``--model`` give ``--capture DIR``, a capture of the dance the model
+was trained on (another take or performer): its frames, carved and described with the model's
+settings, are tracked instead (every frame; the batch is 6 copies of it with other keys), and
+the heading error is measured against its ground truth. Timed, in the same run:
 
 1. ``VolumeTracker.step``, one jitted call per frame from a descriptor's observation, as a live
    tracker runs (median over frames after a warm-up; compile time apart);
@@ -16,7 +21,8 @@ azimuth candidates. Timed, in the same run:
 
 Run by hand (never in the tests)::
 
-    python -m benchmarks.tracking [--model FILE] [--particles 200] [--psi 16] [--frames 300]
+    python -m benchmarks.tracking [--model FILE [--capture DIR]] [--particles 200] [--psi 16]
+                                  [--frames 300]
                                   [--sequences 6] [--numpy-frames 10] [--single-thread]
                                   [--quick] [--out DIR]
 
@@ -205,9 +211,31 @@ def _fit(seed: int, iters: int):
     return model, time.perf_counter() - t0
 
 
+def capture_frames(capture_path: Path, model) -> tuple[list, np.ndarray, np.ndarray | None]:
+    """A capture's frames as the tracker's observations (carved and described with the model's
+    settings), whether each is usable, and the ground truth's heading per frame (radians;
+    None without ground truth)."""
+    import mocap
+    from carve.capture import open_capture
+    from carve.hull import build_tables
+    from descriptor.sequence import describe_frames, usable
+    from tracker.settings import settings_of
+    from tracker.volume_model import observation_from_descriptor
+
+    st = settings_of(model)
+    cap = open_capture(capture_path)
+    tables = build_tables(cap.cameras, params=st.carving)
+    descs = [f.descriptor for f in describe_frames(cap.iter_frames(), tables, st.descriptor)]
+    truth = cap.ground_truth()
+    heading = None if truth is None else mocap.root_trajectory(truth)[1][:len(descs)]
+    return ([observation_from_descriptor(d, st.descriptor.capacity) for d in descs],
+            np.array([usable(d) for d in descs]), heading)
+
+
 def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         n_frames: int = 300, n_sequences: int = 6, numpy_frames: int = 10, iters: int = 30,
-        seed: int = 0, save_model: Path | None = None) -> dict:
+        seed: int = 0, save_model: Path | None = None, capture_path: Path | None = None
+        ) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -248,8 +276,16 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         return stack_observations(obs), np.array([usable(d) for d in descs]), psi
 
     t0 = time.perf_counter()
-    seqs = [sequence(b) for b in range(n_sequences)]
-    describe_s = (time.perf_counter() - t0) / (n_sequences * n_frames)
+    if capture_path is None:
+        seqs = [sequence(b) for b in range(n_sequences)]
+        describe_s = (time.perf_counter() - t0) / (n_sequences * n_frames)
+    else:
+        cap_frames, cap_valid, cap_psi = capture_frames(capture_path, model)
+        n_frames = len(cap_frames)
+        describe_s = math.nan  # carving included: not comparable with the describe alone
+        one = (stack_observations(cap_frames), cap_valid,
+               np.full(n_frames, np.nan) if cap_psi is None else cap_psi)
+        seqs = [one] * n_sequences
     obs, valid, psi = seqs[0]
     key = jax.random.key(seed)
     frame = lambda t: jax.tree.map(lambda a: a[t], obs)  # noqa: E731
@@ -265,18 +301,19 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         cpu0 = time.process_time()
         for t in range(n_frames):
             t0 = time.perf_counter()
-            state, est = trk.step(state, frames[t], True, key)
+            state, est = trk.step(state, frames[t], bool(valid[t]), key)
             jax.block_until_ready(est)
             times.append(time.perf_counter() - t0)
             ests.append(est)
         cpu = (time.process_time() - cpu0) / n_frames
         heading = np.array([float(e.heading) for e in ests])
-        err = np.degrees(np.abs(np.angle(np.exp(1j * (heading - psi)))))
-        return state, compile_s, 1e3 * statistics.median(times[10:]), cpu, heading, err
+        err = np.degrees(np.abs(np.angle(np.exp(1j * (heading - psi)))))[valid]
+        reinit = int(sum(bool(e.reinitialised) for e in ests))
+        return state, compile_s, 1e3 * statistics.median(times[10:]), cpu, heading, err, reinit
 
-    state, compile_step, step_ms, cpu_step, heading, heading_err = live(tracker)
-    _, d_compile, d_ms, d_cpu, _, d_err = live(default_tracker)
-    _, m_compile, m_ms, m_cpu, _, _ = live(all_rows_tracker)
+    state, compile_step, step_ms, cpu_step, heading, heading_err, s_re = live(tracker)
+    _, d_compile, d_ms, d_cpu, _, d_err, d_re = live(default_tracker)
+    _, m_compile, m_ms, m_cpu, _, _, m_re = live(all_rows_tracker)
 
     # (2) plain numpy, same arrays, same frame.
     p = model_arrays(model, tp)
@@ -332,6 +369,7 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
         "load_average_after": os.getloadavg(),
         "model": {"source": str(model_path) if model_path else f"fit_model(N={N_TRAIN}, "
                   f"D={dp.n_features}, d=6, max_iters={iters})", "fit_s": fit_s,
+                  "frames": str(capture_path) if capture_path else "procedural performer",
                   "n_train": model.gpdm.observation.n_train, "latent_dim": model.latent_dim,
                   "n_features": dp.n_features},
         "settings": {"n_particles": n_particles, "n_psi": n_psi,
@@ -342,15 +380,18 @@ def run(model_path: Path | None = None, n_particles: int = 200, n_psi: int = 16,
                   "median_heading_error_deg": float(np.median(heading_err))},
         "step": {"compile_s": compile_step, "median_ms": step_ms, "fps": 1e3 / step_ms,
                  "cpu_ms_per_frame": 1e3 * cpu_step, "frames": n_frames,
+                 "reinitialised_frames": s_re,
                  "config": "seed-shaped: one window, back-mapping GP, pose of the mean latent"},
         "step_default": {"compile_s": d_compile, "median_ms": d_ms, "fps": 1e3 / d_ms,
                          "cpu_ms_per_frame": 1e3 * d_cpu, "frames": n_frames,
                          "median_heading_error_deg": float(np.median(d_err)),
+                         "reinitialised_frames": d_re,
                          "config": "volpose default: soft-neighbour back-mapping, front-back "
                                    "windows + HMM, pose averaged over 50 particles drawn "
                                    "from the weights"},
         "step_all_rows": {"compile_s": m_compile, "median_ms": m_ms, "fps": 1e3 / m_ms,
                           "cpu_ms_per_frame": 1e3 * m_cpu, "frames": n_frames,
+                          "reinitialised_frames": m_re,
                           "config": "volpose default with side_rows='all' (the front-back "
                                     "evidence against every training row)"},
         "training_bodies": int(row_bodies(model).max()) + 1,
@@ -385,7 +426,7 @@ def _table(r: dict) -> str:
     lines = [
         f"tracking benchmark: model {r['model']['source']} (fit {r['model']['fit_s']:.1f} s), "
         f"{s['n_particles']} particles, {s['n_psi']} azimuth candidates, capacity "
-        f"{s['capacity']} voxels",
+        f"{s['capacity']} voxels; frames: {r['model']['frames']}",
         f"machine: {m['cpu_count']} CPUs ({m['cores_available']} available), {m['device']}, "
         f"jax {m['jax']}, XLA_FLAGS={m['xla_flags'] or '(default: XLA multi-threaded)'}, "
         f"{'asynchronous' if m['async_dispatch'] else 'synchronous'} dispatch, "
@@ -397,8 +438,14 @@ def _table(r: dict) -> str:
         lines.append(f"{name:<34}{c:>10}{ms:>17.3f}{fps:>11.1f}{cpu:>14.3f}")
     lines += ["", f"seed-shaped step vs numpy loop: {r['speedup_step_vs_numpy']:.0f}x (same run; "
               f"log-likelihoods agree to {r['check']['max_abs_log_lik_diff_jax_vs_numpy']:.1e}); "
-              f"median heading error {r['check']['median_heading_error_deg']:.1f} deg; "
-              f"describe {r['describe_ms_per_frame']:.2f} ms/frame (not in the step)",
+              f"median heading error {r['check']['median_heading_error_deg']:.1f} deg "
+              f"(default {r['step_default']['median_heading_error_deg']:.1f}); "
+              f"re-initialised on {r['step_default']['reinitialised_frames']} of "
+              f"{r['step_default']['frames']} frames (default), "
+              f"{r['step_all_rows']['reinitialised_frames']} (all rows), "
+              f"{r['step']['reinitialised_frames']} (seed-shaped); "
+              + (f"describe {r['describe_ms_per_frame']:.2f} ms/frame (not in the step)"
+                 if math.isfinite(r["describe_ms_per_frame"]) else "frames from the capture"),
               f"default step (front-back evidence from the nearest of "
               f"{r['training_bodies']} training bodies) over all rows': "
               f"{r['step_default_over_all_rows_ms']:.2f}x the time per frame (same run)"]
@@ -409,6 +456,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.tracking",
                                  description=__doc__.split("\n")[0])
     ap.add_argument("--model", type=Path, default=None, help="a model file (default: fit one)")
+    ap.add_argument("--capture", type=Path, default=None,
+                    help="with --model: track this capture's frames (of the dance the model "
+                    "was trained on) instead of the procedural performer")
     ap.add_argument("--particles", type=int, default=200)
     ap.add_argument("--psi", type=int, default=16, help="azimuth candidates")
     ap.add_argument("--frames", type=int, default=300)
@@ -426,6 +476,12 @@ def main(argv: list[str] | None = None) -> int:
                     "volpose command runs; tracker/runtime.py)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
+    if args.capture is not None and args.model is None:
+        print("--capture needs --model (a model trained on that dance)", file=sys.stderr)
+        return 2
+    if args.capture is not None and not args.capture.is_dir():
+        print(f"--capture {args.capture}: not a capture folder", file=sys.stderr)
+        return 2
     if args.single_thread and "jax" in sys.modules:
         raise SystemExit("--single-thread must be set before JAX is imported")
     from tracker.runtime import configure_cpu
@@ -435,7 +491,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.frames, args.sequences, args.numpy_frames = 60, 2, 3
     r = run(args.model, args.particles, args.psi, args.frames, args.sequences,
-            args.numpy_frames, args.iters, args.seed, args.save_model)
+            args.numpy_frames, args.iters, args.seed, args.save_model, args.capture)
     print(_table(r))
     if args.out is not None:
         name = "tracking_single_thread.json" if args.single_thread else "tracking.json"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from benchmarks._report import write_json
@@ -92,3 +93,41 @@ def test_segmentation_bench_checks_its_take_before_any_work(argv, words, capsys,
         segmentation.main(argv)
     assert e.value.code == 2
     assert words in capsys.readouterr().err
+
+
+def test_tracking_bench_checks_capture_before_any_work(tmp_path, capsys):
+    from benchmarks.tracking import main
+
+    assert main(["--capture", str(tmp_path)]) == 2
+    assert "--capture needs --model" in capsys.readouterr().err
+    assert main(["--model", str(tmp_path / "m.npz"), "--capture", str(tmp_path / "no")]) == 2
+    assert "not a capture folder" in capsys.readouterr().err
+
+
+def test_tracking_bench_tracks_a_captures_frames(tmp_path):
+    """``--capture``: the capture's frames as the model's settings carve and describe them,
+    one observation per frame, with the ground truth's heading."""
+    from types import SimpleNamespace
+
+    import mocap
+    from benchmarks.tracking import capture_frames
+    from carve.hull import CarvingParams
+    from descriptor import DescriptorParams
+    from descriptor.sequence import describe_capture
+    from studio.synth import synthesize
+    from tracker.params import TrainingParams
+    from tracker.settings import ModelSettings
+
+    out = tmp_path / "capture"
+    synthesize(mocap.shipped("18_15.amc"), out, frames=(40, 44), seed=0, progress=False,
+               width=160, height=120)
+    carving, dp = CarvingParams(voxel=0.05), DescriptorParams()
+    model = SimpleNamespace(metadata={"settings": ModelSettings(carving, dp,
+                                                                TrainingParams()).to_record()})
+    frames, valid, heading = capture_frames(out, model)
+    ref = describe_capture(out, carving=carving, descriptor=dp, progress=False)
+    assert len(frames) == 4 and valid.dtype == bool and valid.shape == (4,)
+    assert [int(f.n) for f in frames] == ref["n_surface"].tolist()
+    truth = mocap.root_trajectory(mocap.read_amc(out / "poses.amc", mocap.read_asf(
+        out / "skeleton.asf")))[1]
+    np.testing.assert_array_equal(heading, truth)

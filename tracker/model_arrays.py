@@ -12,9 +12,10 @@ model:
   training descriptor to the nearest one at least :data:`NEAR_GAP` frames away (consecutive
   frames are near-duplicates); for the ``"variance"`` term, the median observation variance
   one typical step away from the training points;
-- the noise levels in units of ``s / sqrt(q)`` per latent dimension;
-- with :attr:`TrackingParams.side_by_body`, ``row_body`` ``(N,)``: the body each training
-  row shows (:func:`row_bodies`).
+- the noise levels in units of ``s / sqrt(q)`` per latent dimension.
+
+:func:`row_bodies` says which body each training row shows (static, for
+:attr:`tracker.volume_model.GPDMVolumeModel.body_runs`).
 """
 
 from __future__ import annotations
@@ -81,8 +82,6 @@ def model_arrays(model: Model, params: TrackingParams, *, probes: np.ndarray | N
         "w": f64(params.w_scale * e0),
         "dyn_sigma": f64(params.dynamics_noise * s / math.sqrt(X.shape[1])),
         "reinit_sigma": f64(params.reinit_noise * s / math.sqrt(X.shape[1])),
-        **({"row_body": jnp.asarray(row_bodies(model), jnp.int32)} if params.side_by_body
-           else {}),
     }
 
 

@@ -140,9 +140,8 @@ class VolumeTracker:
         if self.params.neighbour_pose:
             k = int(np.asarray(self.model.pose_pca.components).shape[0])
             aux["pose_z"] = jnp.zeros((k,), jnp.float32)
-        if self.params.side_by_body:  # each training body's nearest distance, summed
-            g = int(np.asarray(self.filter.params["row_body"]).max()) + 1
-            aux["bodies"] = jnp.zeros((g,), jnp.float32)
+        if self.filter.model.by_body:  # each training body's nearest distance, summed
+            aux["bodies"] = jnp.zeros((self.filter.model.n_bodies,), jnp.float32)
         return aux
 
     def init(self, observation: VolumeObservation, key) -> FilterState:

@@ -52,11 +52,13 @@ person.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from descriptor import _kernels as dk
 from tracker._kernels import gp_mean, gp_variance, local_linear, standard_normal
@@ -67,7 +69,7 @@ if TYPE_CHECKING:
     from gpdm_jax.model import Model
 
 __all__ = ["VolumeObservation", "GuidedObservation", "GPDMVolumeModel", "PAD_KEY",
-           "observation_from_descriptor", "stack_observations"]
+           "observation_from_descriptor", "stack_observations", "body_runs"]
 
 
 class VolumeObservation(NamedTuple):
@@ -156,6 +158,12 @@ class GPDMVolumeModel:
         Descriptor bins ``(nz, na, nr)`` of the model.
     params : TrackingParams
         The tracker's settings; this class reads the heading, back-mapping and HMM ones.
+    body_runs : tuple of (body, start, stop)
+        The training rows' bodies (:func:`tracker.model_arrays.row_bodies`) as runs of
+        consecutive rows ``start:stop`` showing body ``body`` (``0, 1, ...``, each with some
+        rows), for :attr:`TrackingParams.side_rows` ``"nearest_body"``; empty (the default) or
+        a single body: every row is one body's, and the front-back evidence is every row's.
+        Static, so that each body's nearest row is a minimum over contiguous slices.
 
     The arrays live in the filter's ``params`` dict (:func:`tracker.model_arrays.model_arrays`):
     ``obs_var`` (:class:`tracker._kernels.VarianceGP`, float64: the seed's variance term),
@@ -168,6 +176,7 @@ class GPDMVolumeModel:
 
     bins: tuple[int, int, int]
     params: TrackingParams = TrackingParams()
+    body_runs: tuple[tuple[int, int, int], ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.bins) != 3 or min(self.bins) < 1:
@@ -175,6 +184,25 @@ class GPDMVolumeModel:
         object.__setattr__(self, "bins", tuple(int(b) for b in self.bins))
         if not isinstance(self.params, TrackingParams):
             raise TypeError("GPDMVolumeModel: params must be a TrackingParams")
+        runs = tuple((int(g), int(a), int(b)) for g, a, b in self.body_runs)
+        bodies = sorted({g for g, _, _ in runs})
+        if bodies != list(range(len(bodies))) or any(b <= a for _, a, b in runs) or any(
+                r[2] != q[1] for r, q in zip(runs, runs[1:], strict=False)) or (
+                runs and runs[0][1] != 0):
+            raise ValueError("GPDMVolumeModel: body_runs must be consecutive (body, start, stop) "
+                             f"runs from row 0 with bodies numbered 0, 1, ...; got {runs}")
+        object.__setattr__(self, "body_runs", runs)
+
+    @property
+    def n_bodies(self) -> int:
+        """Number of training bodies the rows show (:attr:`body_runs`; at least 1)."""
+        return max(1, len({g for g, _, _ in self.body_runs}))
+
+    @property
+    def by_body(self) -> bool:
+        """Whether the front-back evidence is the nearest body's rows' (``side_rows=
+        "nearest_body"`` with more than one body; with one, it is every row's anyway)."""
+        return self.params.side_by_body and self.n_bodies > 1
 
     def _static_key(self) -> tuple:
         """What the compiled step depends on: the bins and the settings this class reads.
@@ -182,7 +210,8 @@ class GPDMVolumeModel:
         trackers that differ in them share one compiled program."""
         p = self.params
         return (self.bins, p.n_particles, p.psi_offsets(), p.n_search, p.heading_term,
-                p.front_back, p.switch_prob, p.side_by_body, p.back_mapping,
+                p.front_back, p.switch_prob, self.body_runs if self.by_body else (),
+                p.back_mapping,
                 p.neighbour_temperature,
                 p.neighbour_pose, p.neighbour_pose_fit, p.local_linear_k, p.local_linear_ridge)
 
@@ -200,11 +229,12 @@ class GPDMVolumeModel:
         ``probes``: where the GP means are fitted (:func:`tracker.model_arrays.gp_probes`),
         if the caller has them.
         """
-        from tracker.model_arrays import model_arrays
+        from tracker.model_arrays import model_arrays, row_bodies
         from tracker.settings import settings_of
 
         params = TrackingParams() if params is None else params
-        vm = cls(settings_of(model).descriptor.bins, params)
+        runs = body_runs(row_bodies(model)) if params.side_by_body else ()
+        vm = cls(settings_of(model).descriptor.bins, params, runs)
         return vm, model_arrays(model, params, probes=probes)
 
     @property
@@ -262,8 +292,8 @@ class GPDMVolumeModel:
         the neighbours' weighted pose latents ``(n_psi, k)`` (``neighbour_pose_fit="mean"``)
         or the turned descriptors and their squared distances to the training rows
         (``"local_linear"``: :meth:`_chosen` fits the chosen one alone), and with
-        :attr:`TrackingParams.side_by_body` the squared distances to every training row
-        ``(n_psi, N)`` (else None) for :func:`_nearest_body`. ``V``: the turned descriptors,
+        :attr:`by_body` the squared distances to every training row ``(n_psi, N)`` (else
+        None) for :func:`_nearest_body`. ``V``: the turned descriptors,
         if the caller has them (:meth:`rotated_grid`)."""
         V = (self.rotated(observation, psis) if V is None else V).astype(jnp.float32)
         d2 = nearest = z_psi = None
@@ -292,7 +322,7 @@ class GPDMVolumeModel:
             e = gp_variance(params["obs_var"], x_psi).astype(jnp.float32)
         else:
             e = nearest
-        return x_psi, e, z_psi, (d2 if p.side_by_body else None)
+        return x_psi, e, z_psi, (d2 if self.by_body else None)
 
     def _chosen(self, params, aux, z_psi, best):
         """``aux`` with the chosen candidate's neighbour pose latent, if the model keeps one
@@ -360,7 +390,7 @@ class GPDMVolumeModel:
         e_side = e
         if rows_d2 is not None:
             e_side, new_aux["bodies"] = _nearest_body(aux["bodies"], rows_d2,
-                                                      params["row_body"])
+                                                      self.body_runs)
         score_a = -jnp.min(e_side[:m]) / params["w"]
         score_b = -jnp.min(e_side[m:]) / params["w"]
         # HMM forward step on the side: prior from the previous log-odds and the switching
@@ -395,7 +425,7 @@ class GPDMVolumeModel:
             # The heading (and so the side) against the nearest body's rows, as the side's
             # evidence is weighed; this frame is added to the bodies' totals by the weighing
             # that follows a re-initialisation, not here.
-            e_side, _ = _nearest_body(aux["bodies"], rows_d2, params["row_body"])
+            e_side, _ = _nearest_body(aux["bodies"], rows_d2, self.body_runs)
         g = _guide(observation)
         # With a guide, only the half circle around it.
         allowed = e_side if g is None else jnp.where(
@@ -422,24 +452,37 @@ class GPDMVolumeModel:
         return particles, self._chosen(params, new_aux, z_psi, best)
 
 
-def _nearest_body(totals, d2, row_body):
+def body_runs(row_body) -> tuple[tuple[int, int, int], ...]:
+    """Each row's body ``(N,)`` -> runs ``(body, start, stop)`` of consecutive rows, the
+    bodies renumbered ``0, 1, ...`` in order of first appearance (:attr:`GPDMVolumeModel.
+    body_runs`)."""
+    b = np.asarray(row_body).ravel()
+    if b.size == 0:
+        return ()
+    starts = np.r_[0, np.flatnonzero(b[1:] != b[:-1]) + 1]
+    stops = np.r_[starts[1:], b.size]
+    ids: dict[int, int] = {}
+    return tuple((ids.setdefault(int(b[a]), len(ids)), int(a), int(z))
+                 for a, z in zip(starts, stops, strict=True))
+
+
+def _nearest_body(totals, d2, runs):
     """The candidates' squared distances to the nearest body's rows ``(n_psi,)`` and the
     bodies' running totals with this frame added ``(G,)``.
 
     ``totals``: each body's nearest squared distance summed over the frames so far;
     ``d2``: this frame's candidates' squared distances to every row ``(n_psi, N)``;
-    ``row_body``: each row's body ``(N,)``. A body's distance this frame is its best over the
-    candidates of both sides, so the choice of body does not lean to either side. Two passes
-    over ``d2`` whatever the number of bodies: the best over the candidates first, then the
-    chosen body's rows.
+    ``runs``: static ``(body, start, stop)`` row runs (:attr:`GPDMVolumeModel.body_runs`).
+    A body's distance this frame is its best over the candidates of both sides, so the choice
+    of body does not lean to either side. One pass over ``d2``: each run's nearest row per
+    candidate, then each body's nearest over its runs.
     """
-    bodies = jnp.arange(totals.shape[0], dtype=row_body.dtype)
-    best = jnp.min(d2, axis=0)  # (N,)
-    per_body = jnp.min(jnp.where(row_body[None, :] == bodies[:, None], best[None, :], jnp.inf),
-                       axis=1)
-    totals = totals + per_body.astype(totals.dtype)
-    mine = row_body == jnp.argmin(totals).astype(row_body.dtype)
-    return jnp.min(jnp.where(mine[None, :], d2, jnp.inf), axis=1), totals
+    cols = [jnp.min(d2[:, a:b], axis=1) for _, a, b in runs]
+    per = jnp.stack([functools.reduce(jnp.minimum, [c for c, r in zip(cols, runs, strict=True)
+                                                    if r[0] == g])
+                     for g in range(totals.shape[0])], axis=1)  # (n_psi, G)
+    totals = totals + jnp.min(per, axis=0).astype(totals.dtype)
+    return jnp.take(per, jnp.argmin(totals), axis=1), totals
 
 
 def _wrap(angle):

@@ -51,6 +51,12 @@ def test_the_model_records_each_rows_body(capture):
         model = train([capture, capture], params, carving=CarvingParams(voxel=0.05))
     expected = np.r_[np.zeros(10, int), np.repeat([1, 2, 3, 4], 3)]
     np.testing.assert_array_equal(row_bodies(model), expected)
+    # The tracker's model weighs front and back against them as five runs of rows.
+    from tracker.tracking import VolumeTracker
+
+    vm = VolumeTracker(model).filter.model
+    assert vm.by_body and vm.n_bodies == 5
+    assert vm.body_runs == ((0, 0, 10), (1, 10, 13), (2, 13, 16), (3, 16, 19), (4, 19, 22))
     # The rows are those bodies' descriptors: capture 0's bodies, then capture 1's (seeded
     # apart, TrainingParams.seed + 1000 n).
     for n, first in ((0, 10), (1, 16)):

@@ -30,6 +30,7 @@ from tracker.params import TrackingParams
 from tracker.tracking import VolumeTracker
 from tracker.volume_model import (
     PAD_KEY,
+    GPDMVolumeModel,
     VolumeObservation,
     observation_from_descriptor,
     stack_observations,
@@ -341,19 +342,30 @@ def test_front_back_likelihood(heading, odds):
         assert (post < 0) == (odds < 10)
 
 
+def test_body_runs_by_hand():
+    from tracker.volume_model import body_runs
+
+    assert body_runs([0, 0, 3, 3, 1, 0, 3]) == ((0, 0, 2), (1, 2, 4), (2, 4, 5), (0, 5, 6),
+                                                (1, 6, 7))
+    assert body_runs(np.zeros(4, int)) == ((0, 0, 4),)
+    assert body_runs([]) == ()
+    with pytest.raises(ValueError, match="body_runs"):
+        GPDMVolumeModel((5, 16, 2), body_runs=((0, 0, 2), (1, 3, 4)))  # a gap
+
+
 def test_nearest_body_by_hand():
-    from tracker.volume_model import _nearest_body
+    from tracker.volume_model import _nearest_body, body_runs
 
     # Two candidates, five rows of three bodies (rows 0 and 3: body 0; 1 and 4: body 1; 2:
     # body 2). Per body, the best over candidates and rows: 1, 2, 0.5; with the totals so
     # far (0, 0, 2) that is 1, 2, 2.5: body 0 is the nearest, its rows 0 and 3.
     d2 = jnp.asarray([[1.0, 2.0, 0.5, 7.0, 9.0], [3.0, 4.0, 6.0, 1.5, 2.5]])
-    row_body = jnp.asarray([0, 1, 2, 0, 1], jnp.int32)
-    e, totals = _nearest_body(jnp.asarray([0.0, 0.0, 2.0]), d2, row_body)
+    runs = body_runs([0, 1, 2, 0, 1])
+    e, totals = _nearest_body(jnp.asarray([0.0, 0.0, 2.0]), d2, runs)
     np.testing.assert_allclose(np.asarray(totals), [1.0, 2.0, 2.5])
     np.testing.assert_allclose(np.asarray(e), [1.0, 1.5])
     # From nothing, body 2 has this frame's nearest row.
-    e, _ = _nearest_body(jnp.zeros(3), d2, row_body)
+    e, _ = _nearest_body(jnp.zeros(3), d2, runs)
     np.testing.assert_allclose(np.asarray(e), [0.5, 6.0])
 
 
@@ -367,12 +379,15 @@ def test_front_back_evidence_from_the_nearest_body(heading, totals):
     in numpy as test_front_back_likelihood's."""
     from dataclasses import replace
 
+    from tracker.volume_model import body_runs
+
     tracker = VolumeTracker(toy_model(), replace(PARAMS, front_back=True,
                                                  side_rows="nearest_body"))
-    vm, params = tracker.filter.model, dict(tracker.filter.params)
-    np.testing.assert_array_equal(params["row_body"], np.zeros(N_TRAIN))
+    vm, params = tracker.filter.model, tracker.filter.params
+    assert vm.n_bodies == 1 and not vm.by_body
     bodies = np.repeat([0, 1], N_TRAIN // 2)
-    params["row_body"] = jnp.asarray(bodies, jnp.int32)
+    vm = replace(vm, body_runs=body_runs(bodies))
+    assert vm.by_body
     model = toy_model()
     d = toy_descriptor(2.0, 0.3)
     obs = observation_from_descriptor(d)
@@ -416,22 +431,30 @@ def test_front_back_evidence_from_the_nearest_body(heading, totals):
 
 def test_reinit_with_the_nearest_body():
     """With ``side_rows="nearest_body"`` a re-initialisation searches the circle against the
-    nearest body's rows: the toy's one body is every row, so it finds what the default finds,
-    and it leaves the bodies' totals to the weighing that follows it."""
+    nearest body's rows and leaves the bodies' totals to the weighing that follows it. Two
+    bodies made by hand (the toy's first and second training cycle), one of them so far ahead
+    in the totals that it is the nearest: the search is the default's on that body's rows."""
     from dataclasses import replace
+
+    from tracker.volume_model import body_runs
 
     plain = toy_tracker()
     tracker = VolumeTracker(toy_model(), replace(PARAMS, side_rows="nearest_body"))
+    vm = replace(tracker.filter.model, body_runs=body_runs(np.repeat([0, 1], N_TRAIN // 2)))
     obs = observation_from_descriptor(toy_descriptor(0.7 + 1.3, 1.3))
-    aux = tracker.initial_aux()
-    assert aux["bodies"].shape == (1,)
-    aux["bodies"] = jnp.asarray([5.0], jnp.float32)
-    _, a = tracker.filter.model.reinit(tracker.filter.params, obs, aux, jax.random.key(3))
-    _, b = plain.filter.model.reinit(plain.filter.params, obs, plain.initial_aux(),
-                                     jax.random.key(3))
-    assert float(a["heading"]) == float(b["heading"])
-    assert float(a["side"]) == pytest.approx(float(b["side"]), rel=1e-6)
-    assert float(a["bodies"][0]) == 5.0
+    params = tracker.filter.params
+    for g in (0, 1):
+        aux = plain.initial_aux()
+        aux["bodies"] = jnp.asarray([0.0, -1e6] if g else [-1e6, 0.0], jnp.float32)
+        _, a = vm.reinit(params, obs, aux, jax.random.key(3))
+        # The default's search with the other body's rows pushed out of reach.
+        rows = slice(N_TRAIN // 2, None) if g == 0 else slice(None, N_TRAIN // 2)
+        far = dict(params)
+        far["train_V32_sq"] = params["train_V32_sq"].at[rows].add(1e9)
+        _, b = plain.filter.model.reinit(far, obs, plain.initial_aux(), jax.random.key(3))
+        assert float(a["heading"]) == float(b["heading"])
+        assert float(a["side"]) == pytest.approx(float(b["side"]), rel=1e-5)
+        np.testing.assert_array_equal(np.asarray(a["bodies"]), np.asarray(aux["bodies"]))
 
 
 @pytest.mark.parametrize("psi", [0.0, 1.3, -2.4, 3.0])

@@ -129,6 +129,19 @@ class BenchSettings:
         if self.tracker_runs < 1:
             raise ValueError(f"BenchSettings: tracker_runs must be >= 1, got {self.tracker_runs}")
 
+    def dev_protocols(self, text: str | None = None) -> list[str]:
+        """The dev protocols named in ``text`` (comma-separated; None: every dev protocol), in
+        its order. A name that is not a dev protocol of these settings is refused
+        (``ValueError`` naming ``--protocols`` and the choices): the tools that choose settings
+        never run on held-out protocols."""
+        dev = [q.name for q in self.protocols if q.split == "dev"]
+        names = dev if text is None else [n.strip() for n in text.split(",")]
+        bad = [n for n in names if n not in dev]
+        if bad:
+            raise ValueError(f"--protocols: {', '.join(bad)} is not a dev protocol of these "
+                             f"settings; choose from {', '.join(dev)}")
+        return names
+
     def to_json(self) -> dict:
         def dance(d) -> dict:
             return {"name": d.name, "train_take": d.train_take,

@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._report import write_json
+from benchmarks._report import write_tables
 from tracker.sides import odd_part, settle_sides
 
 __all__ = ["side_scores", "floor_offset", "soft_neighbours", "group_bin_weights",
@@ -106,9 +106,7 @@ def side_scores(train_V: np.ndarray, copies: np.ndarray, bins: tuple[int, int, i
         return np.maximum((V * V).sum(1)[:, None] - 2.0 * V @ T.T + (T * T).sum(1)[None, :],
                           0.0)
 
-    def nearest(V):
-        return distances(V).min(axis=1)
-
+    D_true, D_turned = distances(V_true), distances(V_turned)  # (n, N) each
     A, a = odd_part(T, bins), odd_part(V_true, bins)
     mu = A.mean(axis=0)
     within = A - A[np.asarray(copies)]
@@ -117,7 +115,7 @@ def side_scores(train_V: np.ndarray, copies: np.ndarray, bins: tuple[int, int, i
         within = A - mu
     S = within.T @ within / len(within)
     S = (1.0 - shrink) * S + shrink * np.trace(S) / len(S) * np.eye(len(S))
-    near = nearest(V_turned) - nearest(V_true)
+    near = D_turned.min(axis=1) - D_true.min(axis=1)
     # The EM of tracker.sides started from the nearest rule's sides, as the tracker's first
     # pass gives it sides.
     start = np.where(near < 0, -1.0, 1.0)
@@ -128,7 +126,7 @@ def side_scores(train_V: np.ndarray, copies: np.ndarray, bins: tuple[int, int, i
         b = np.asarray(bodies)
         g = np.arange(b.max() + 1)
         per = [np.stack([d[:, b == k].min(axis=1) for k in g], axis=1)
-               for d in (distances(V_true), distances(V_turned))]  # (n, G) each
+               for d in (D_true, D_turned)]  # (n, G) each
         chosen = np.argmin(np.cumsum(np.minimum(*per), axis=0), axis=1)
         rows = np.arange(len(chosen))
         out["nearest body"] = per[1][rows, chosen] - per[0][rows, chosen]
@@ -446,7 +444,6 @@ def probe_tables(doc: dict[str, Any]) -> str:
 def main(argv=None) -> int:
     from benchmarks._context import Context
     from benchmarks.bench import full_settings, quick_settings
-    from carve.files import atomic_text
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True,
@@ -457,19 +454,13 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="the quick bench's settings")
     args = p.parse_args(argv)
     settings = quick_settings() if args.quick else full_settings()
-    dev = [q.name for q in settings.protocols if q.split == "dev"]
-    names = dev if args.protocols is None else [n.strip() for n in args.protocols.split(",")]
-    bad = [n for n in names if n not in dev]
-    if bad:
-        print(f"--protocols: {', '.join(bad)} is not a dev protocol of these settings; choose "
-              f"from {', '.join(dev)} (held-out protocols are not probed)", file=sys.stderr)
+    try:
+        names = settings.dev_protocols(args.protocols)
+    except ValueError as err:
+        print(f"{err} (held-out protocols are not probed)", file=sys.stderr)
         return 2
-    ctx = Context(args.out)
-    doc = run_probes(ctx, settings, names)
-    write_json(args.out, "probes.json", doc)
-    table = probe_tables(doc)
-    atomic_text(args.out / "probes.md", table)
-    print(table)
+    doc = run_probes(Context(args.out), settings, names)
+    write_tables(args.out, "probes", doc, probe_tables(doc))
     return 0
 
 

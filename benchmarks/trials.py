@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._report import write_json
+from benchmarks._report import write_tables
 
 __all__ = ["Variant", "parse_variant", "run_trials", "trial_tables", "METRICS"]
 
@@ -213,7 +213,6 @@ def trial_tables(doc: dict[str, Any]) -> str:
 def main(argv=None) -> int:
     from benchmarks._context import Context
     from benchmarks.bench import full_settings, quick_settings
-    from carve.files import atomic_text
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True,
@@ -229,13 +228,10 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="the quick bench's settings")
     args = p.parse_args(argv)
     settings = quick_settings() if args.quick else full_settings()
-    dev = [q.name for q in settings.protocols if q.split == "dev"]
-    names = dev if args.protocols is None else [n.strip() for n in args.protocols.split(",")]
-    bad = [n for n in names if n not in dev]
-    if bad:
-        print(f"--protocols: {', '.join(bad)} is not a dev protocol of these settings; choose "
-              f"from {', '.join(dev)} (settings are not tried on held-out protocols)",
-              file=sys.stderr)
+    try:
+        names = settings.dev_protocols(args.protocols)
+    except ValueError as err:
+        print(f"{err} (settings are not tried on held-out protocols)", file=sys.stderr)
         return 2
     try:
         variants = [parse_variant(v) for v in args.variant]
@@ -247,12 +243,8 @@ def main(argv=None) -> int:
     if args.keys < 1 or min(seeds) < 0:
         print("--keys must be >= 1 and --seeds whole numbers >= 0", file=sys.stderr)
         return 2
-    ctx = Context(args.out)
-    doc = run_trials(ctx, settings, names, variants, seeds, args.keys)
-    write_json(args.out, "trials.json", doc)
-    table = trial_tables(doc)
-    atomic_text(args.out / "trials.md", table)
-    print(table)
+    doc = run_trials(Context(args.out), settings, names, variants, seeds, args.keys)
+    write_tables(args.out, "trials", doc, trial_tables(doc))
     return 0
 
 

@@ -211,6 +211,52 @@ def _reference_d2(A, B):
     return np.sum((A[:, None, :] - B[None, :, :]) ** 2, axis=-1)
 
 
+def _weighing_case(seed: int):
+    """The toy model, the toy turned by 0.3 rad (its descriptor and observation) and 16
+    particles scattered around the training latent points."""
+    model = toy_model()
+    d = toy_descriptor(2.0, 0.3)
+    rng = np.random.default_rng(seed)
+    X = np.asarray(model.gpdm.latent)
+    particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
+    return model, d, observation_from_descriptor(d), particles
+
+
+def _aux(heading: float, side: float = 0.0, **more) -> dict:
+    """The volume model's filter state (``aux``) at ``heading`` with side log-odds ``side``."""
+    return {"heading": jnp.float32(heading), "backmap": jnp.zeros(3, jnp.float32),
+            "variance": jnp.float32(0.0), "side": jnp.float32(side), **more}
+
+
+def _side_references(model, d, particles, vm, params, heading):
+    """For the two windows (around ``heading`` and its opposite), in numpy with the back-mapping
+    GP: the candidates, the particles' weights ``(16, m)`` (the heading term against every
+    row) and each candidate's squared distances to the training rows ``(m, N)``."""
+    nu, w = float(params["nu"]), float(params["w"])
+    train_V = np.asarray(model.backmap.X)
+    offsets = np.asarray(vm.params.psi_offsets(), np.float32)
+    out = []
+    for base in (np.float32(heading), np.float32(heading) + np.float32(np.pi)):
+        psis = base + offsets
+        ref, d2s = np.zeros((16, len(psis))), []
+        for j, psi in enumerate(psis):
+            V = rotate(d, [-float(psi)])[0].astype(np.float64)
+            x_psi = model.descriptor_to_latent(V[None])[0][0]
+            d2s.append(np.sum((train_V - V) ** 2, axis=1))
+            ref[:, j] = -np.sum((particles - x_psi) ** 2, axis=1) / nu - d2s[-1].min() / w
+        out.append((psis, ref, np.array(d2s)))
+    return out
+
+
+def _hmm_posterior(odds: float, p: float, score_a: float, score_b: float) -> float:
+    """One HMM step on the side: the prior log-odds ``odds`` through a switch of probability
+    ``p``, then each side's evidence; positive where the first side wins."""
+    la, lb = -np.log1p(np.exp(-odds)), -np.log1p(np.exp(odds))
+    qa = np.logaddexp(np.log1p(-p) + la, np.log(p) + lb)
+    qb = np.logaddexp(np.log(p) + la, np.log1p(-p) + lb)
+    return (qa + score_a) - (qb + score_b)
+
+
 def _local_linear_reference(v, rows, targets, k, ridge):
     """The local-linear pose latent by its primal normal equations (numpy, float64): the
     design ``[1, x - v]`` over the ``k`` nearest rows, weights ``exp(-d2 / median)``, the ridge
@@ -240,15 +286,9 @@ def test_log_likelihood_is_eq4(term, back_mapping, fit):
                                                  back_mapping=back_mapping,
                                                  neighbour_pose_fit=fit))
     vm, params = tracker.filter.model, tracker.filter.params
-    model = toy_model()
-    d = toy_descriptor(2.0, 0.3)
-    obs = observation_from_descriptor(d)
-    rng = np.random.default_rng(1)
+    model, d, obs, particles = _weighing_case(1)
     X = np.asarray(model.gpdm.latent)
-    particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
-    aux = {"heading": jnp.float32(0.25), "backmap": jnp.zeros(3, jnp.float32),
-           "variance": jnp.float32(0.0), "side": jnp.float32(0.0)}
-    ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, aux)
+    ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, _aux(0.25))
 
     nu, w = float(params["nu"]), float(params["w"])
     train_V = np.asarray(model.backmap.X)
@@ -305,34 +345,13 @@ def test_front_back_likelihood(heading, odds):
 
     tracker = VolumeTracker(toy_model(), replace(PARAMS, front_back=True))
     vm, params = tracker.filter.model, tracker.filter.params
-    model = toy_model()
-    d = toy_descriptor(2.0, 0.3)  # the toy turned by 0.3 rad
-    obs = observation_from_descriptor(d)
-    rng = np.random.default_rng(2)
-    X = np.asarray(model.gpdm.latent)
-    particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
-    aux = {"heading": jnp.float32(heading), "backmap": jnp.zeros(3, jnp.float32),
-           "variance": jnp.float32(0.0), "side": jnp.float32(odds),
-           "bodies": jnp.zeros(1, jnp.float32)}  # the toy has one body: every row
-    ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, aux)
+    model, d, obs, particles = _weighing_case(2)
+    ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, _aux(heading, odds))
 
-    nu, w, p = float(params["nu"]), float(params["w"]), vm.params.switch_prob
-    train_V = np.asarray(model.backmap.X)
-    offsets = np.asarray(vm.params.psi_offsets(), np.float32)
-    sides = []
-    for base in (np.float32(heading), np.float32(heading) + np.float32(np.pi)):
-        psis = base + offsets
-        ref, es = np.zeros((16, len(psis))), []
-        for j, psi in enumerate(psis):
-            V = rotate(d, [-float(psi)])[0].astype(np.float64)
-            x_psi = model.descriptor_to_latent(V[None])[0][0]
-            es.append(float(np.min(np.sum((train_V - V) ** 2, axis=1))))
-            ref[:, j] = -np.sum((particles - x_psi) ** 2, axis=1) / nu - es[-1] / w
-        sides.append((psis, ref, -min(es) / w))
-    la, lb = -np.log1p(np.exp(-odds)), -np.log1p(np.exp(odds))
-    qa = np.logaddexp(np.log1p(-p) + la, np.log(p) + lb)
-    qb = np.logaddexp(np.log(p) + la, np.log1p(-p) + lb)
-    post = (qa + sides[0][2]) - (qb + sides[1][2])
+    w = float(params["w"])
+    sides = _side_references(model, d, particles, vm, params, heading)
+    post = _hmm_posterior(odds, vm.params.switch_prob, -sides[0][2].min() / w,
+                          -sides[1][2].min() / w)
     psis, ref, _ = sides[int(post < 0)]
     np.testing.assert_allclose(np.asarray(ll), ref.max(axis=1), rtol=1e-4, atol=1e-4)
     best = np.argmax(np.log(np.sum(np.exp(ref - ref.max()), axis=0)))
@@ -388,40 +407,20 @@ def test_front_back_evidence_from_the_nearest_body(heading, totals):
     bodies = np.repeat([0, 1], N_TRAIN // 2)
     vm = replace(vm, body_runs=body_runs(bodies))
     assert vm.by_body
-    model = toy_model()
-    d = toy_descriptor(2.0, 0.3)
-    obs = observation_from_descriptor(d)
-    rng = np.random.default_rng(2)
-    X = np.asarray(model.gpdm.latent)
-    particles = X[rng.integers(0, len(X), 16)] + 0.2 * rng.normal(size=(16, X.shape[1]))
-    aux = {"heading": jnp.float32(heading), "backmap": jnp.zeros(3, jnp.float32),
-           "variance": jnp.float32(0.0), "side": jnp.float32(0.0),
-           "bodies": jnp.asarray(totals, jnp.float32)}
+    model, d, obs, particles = _weighing_case(2)
+    aux = _aux(heading, bodies=jnp.asarray(totals, jnp.float32))
     ll, new_aux = vm.log_likelihood(params, jnp.asarray(particles), obs, aux)
 
-    nu, w, p = float(params["nu"]), float(params["w"]), vm.params.switch_prob
-    train_V = np.asarray(model.backmap.X)
-    offsets = np.asarray(vm.params.psi_offsets(), np.float32)
-    sides, per_body = [], []
-    for base in (np.float32(heading), np.float32(heading) + np.float32(np.pi)):
-        psis = base + offsets
-        ref, es = np.zeros((16, len(psis))), []
-        for j, psi in enumerate(psis):
-            V = rotate(d, [-float(psi)])[0].astype(np.float64)
-            x_psi = model.descriptor_to_latent(V[None])[0][0]
-            d2 = np.sum((train_V - V) ** 2, axis=1)
-            es.append([d2[bodies == g].min() for g in range(2)])
-            ref[:, j] = -np.sum((particles - x_psi) ** 2, axis=1) / nu - d2.min() / w
-        sides.append((psis, ref))
-        per_body.append(np.array(es))
+    w = float(params["w"])
+    sides = _side_references(model, d, particles, vm, params, heading)
+    # Each side's candidates' nearest row of each body, (m, 2).
+    per_body = [np.stack([d2s[:, bodies == g].min(axis=1) for g in range(2)], axis=1)
+                for _, _, d2s in sides]
     total = np.asarray(totals) + np.minimum(per_body[0].min(0), per_body[1].min(0))
     g = int(np.argmin(total))
-    score = [-per_body[0][:, g].min() / w, -per_body[1][:, g].min() / w]
-    la, lb = -np.log1p(np.exp(-0.0)), -np.log1p(np.exp(0.0))
-    qa = np.logaddexp(np.log1p(-p) + la, np.log(p) + lb)
-    qb = np.logaddexp(np.log(p) + la, np.log1p(-p) + lb)
-    post = (qa + score[0]) - (qb + score[1])
-    psis, ref = sides[int(post < 0)]
+    post = _hmm_posterior(0.0, vm.params.switch_prob, -per_body[0][:, g].min() / w,
+                          -per_body[1][:, g].min() / w)
+    psis, ref, _ = sides[int(post < 0)]
     np.testing.assert_allclose(np.asarray(ll), ref.max(axis=1), rtol=1e-4, atol=1e-4)
     best = np.argmax(np.log(np.sum(np.exp(ref - ref.max()), axis=0)))
     assert angle_error(new_aux["heading"], psis[best]) < 1e-4

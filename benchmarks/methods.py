@@ -83,10 +83,11 @@ SEED_AUGMENT = 0
 def seed_params() -> TrackingParams:
     """The seed's tracker: eq. (4) with the GPDM observation variance, the back-mapping GP, 200
     particles, 16 azimuth candidates in a window around the previous heading, the weighted
-    mean, exact GP means. The widths and noise levels the seed does not give are volpose's
-    defaults."""
+    mean, exact GP means, one pass with no smoothing over time (the seed's estimates are the
+    filter's). The widths and noise levels the seed does not give are volpose's defaults."""
     return TrackingParams(n_particles=200, n_psi=16, heading_term="variance", front_back=False,
-                          back_mapping="gp", pose_estimate="mean", gp_tolerance=None)
+                          back_mapping="gp", pose_estimate="mean", gp_tolerance=None,
+                          settle_sides=False, smooth_window=0)
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -91,6 +91,7 @@ def test_help_states_the_settings_defaults() -> None:
     for verb in ("describe", "train"):
         assert f"default {d.nz},{d.na},{d.nr})" in _help_of(verb, "--bins")
     assert f"default, {TrackingParams().n_particles})" in _help_of("track", "--particles")
+    assert f"default, {TrackingParams().smooth_window})" in _help_of("track", "--smooth")
     # The deprecated name of --evaluations is accepted but not advertised.
     sub = next(a for a in build_parser()._actions if a.dest == "verb")
     assert "--iterations" not in sub.choices["train"].format_help()

@@ -195,6 +195,9 @@ CASES = {
     "track_particles_zero": (["track", "{text}", "{cap4}", "--out", "{tmp}/e.bvh",
                               "--particles", "0"],
                              "--particles: must be a whole number >= 1, got 0"),
+    "track_smooth_even": (["track", "{text}", "{cap4}", "--out", "{tmp}/e.bvh",
+                           "--smooth", "4"],
+                          "--smooth: must be 0 or an odd whole number of frames, got 4"),
     "track_out_suffix": (["track", "{text}", "{cap4}", "--out", "{tmp}/e.txt"],
                          "--out", ".bvh or .amc"),
     "track_out_under_a_file": (["track", "{text}", "{cap4}", "--out", "{file}/e.bvh"],
@@ -421,11 +424,11 @@ def test_track_creates_missing_folders(trained, truth_capture, tmp_path) -> None
 
 
 def test_track_settle_sides_adds_a_second_pass(trained, truth_capture, tmp_path) -> None:
-    """By default one pass (the live one); ``--settle-sides`` adds a second pass that settles
-    front and back, says so, and times it in the JSON."""
+    """``--settle-sides`` adds a second pass that settles front and back, says so, and times
+    it in the JSON; ``--no-settle-sides`` keeps the live pass alone."""
     _, model = trained
     runs = {}
-    for name, extra in (("settled", ["--settle-sides"]), ("live", [])):
+    for name, extra in (("settled", ["--settle-sides"]), ("live", ["--no-settle-sides"])):
         frames = tmp_path / f"{name}.json"
         proc = volpose("track", str(model), str(truth_capture), "--out",
                        str(tmp_path / f"{name}.bvh"), "--json", str(frames), "--particles",

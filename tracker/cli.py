@@ -490,11 +490,15 @@ def _add_track(sub) -> None:
     p.add_argument("--particles", type=int, default=None,
                    help="particles of the tracker, >= 1 (default: TrackingParams' default, 120)")
     p.add_argument("--seed", type=_natural, default=0, help="seed of the particle filter")
-    p.add_argument("--settle-sides", action="store_true",
+    p.add_argument("--settle-sides", action=argparse.BooleanOptionalAction, default=None,
                    help="track the take twice, the second pass with the performer's front and "
-                   "back settled over the whole take (offline only; it helps performers whose "
-                   "shape differs front to back and can turn round those whose limbs swing "
-                   "from front to back)")
+                   "back settled over the whole take (offline only; default: TrackingParams' "
+                   "settle_sides)")
+    p.add_argument("--smooth", type=int, default=None, metavar="FRAMES",
+                   help="average each frame's joint angles with those of the frames around it, "
+                   "this many in all, and the headings likewise; odd; 0 or 1: none; the window "
+                   "stops at gaps, re-initialisations and turns round (offline only; default: "
+                   "TrackingParams' default, 5)")
     p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
                    help="also write a 3D recording (rerun): cameras, silhouettes, hulls, the "
                    "estimate and the ground truth (needs the viewer extra)")
@@ -515,8 +519,10 @@ def _run_track(args) -> int:
     from tracker.tracking import VolumeTracker
     from tracker.training import skeleton_of
 
-    params = _settings(TrackingParams, {"n_particles": "--particles"},
-                       n_particles=args.particles, settle_sides=args.settle_sides or None)
+    params = _settings(TrackingParams, {"n_particles": "--particles",
+                                        "smooth_window": "--smooth"},
+                       n_particles=args.particles, settle_sides=args.settle_sides,
+                       smooth_window=args.smooth)
     _output(args.out, "--out", suffixes=ESTIMATE_SUFFIXES)
     if args.out.suffix.lower() == ".c3d":
         from mocap.trc import require_c3d

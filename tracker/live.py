@@ -5,8 +5,10 @@ through :func:`descriptor.sequence.describe_frames` (carving pipelined on a work
 the tracker's live step, with no look-ahead, timing each stage as a live studio would see it.
 With :attr:`TrackingParams.settle_sides` the whole take is then tracked a second time, its
 front and back settled over every frame (:meth:`VolumeTracker.settle`); ``settle=False`` keeps
-the live pass alone. The pose estimates come back as :class:`tracker.output.PoseEstimates`,
-with the root position from the hull's centroid.
+the live pass alone. Then the joint angles and headings are smoothed over the take
+(:attr:`TrackingParams.smooth_window`, :mod:`tracker.smoothing`; ``smooth=False``: not). The
+pose estimates come back as :class:`tracker.output.PoseEstimates`, with the root position from
+the hull's centroid.
 """
 
 from __future__ import annotations
@@ -65,9 +67,11 @@ def root_positions(model: Model, centroids: np.ndarray, heading: np.ndarray) -> 
 
 def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
                   progress: bool = True, pipeline: bool = True,
-                  keep_descriptors: bool = False, settle: bool | None = None) -> TrackResult:
+                  keep_descriptors: bool = False, settle: bool | None = None,
+                  smooth: bool = True) -> TrackResult:
     """Track every frame of a capture, live-style (one frame at a time, no look-ahead), then
-    settle front and back over the take (a second pass) if asked.
+    settle front and back over the take (a second pass) if asked, and smooth the poses over
+    time (:attr:`TrackingParams.smooth_window`).
 
     Parameters
     ----------
@@ -91,6 +95,10 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
         Track the take a second time with its sides settled (:meth:`VolumeTracker.settle`;
         the frames' observations are kept for it, 4 bytes per surface voxel). Default:
         ``tracker.settles`` (:attr:`TrackingParams.settle_sides` with ``front_back``).
+    smooth : bool
+        Smooth the joint angles over the take as :meth:`VolumeTracker.smoothed` does
+        (default True; nothing changes when the window is 0 or 1). False: the live
+        estimates as they were.
 
     Returns
     -------
@@ -167,6 +175,8 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
                                   stacked.heading, key)
         stacked = jax.device_get(again)
         settle_s = time.perf_counter() - t5
+    if smooth:
+        stacked = jax.device_get(tracker.smoothed(stacked))
     # Frames without a hull take the last known centroid (the person stood there).
     for i in range(1, cap.n_frames):
         if np.isnan(centroids[i, 0]):

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["TrainingParams", "TrackingParams", "OPTIMISERS", "HEADING_TERMS", "BACK_MAPPINGS",
-           "POSE_ESTIMATES", "NEIGHBOUR_POSE_FITS", "SIDE_ROWS"]
+           "POSE_ESTIMATES", "NEIGHBOUR_POSE_FITS", "SIDE_ROWS", "SETTLE_BY"]
 
 #: GPDM optimisers (:func:`gpdm_jax._optim.make_solver`).
 OPTIMISERS = ("lbfgs", "bfgs", "cg", "gd")
@@ -27,6 +27,8 @@ HEADING_TERMS = ("nearest", "variance")
 BACK_MAPPINGS = ("neighbours", "gp")
 #: Which training rows weigh the front-back evidence (:mod:`tracker.volume_model`).
 SIDE_ROWS = ("nearest_body", "all")
+#: How a whole take's sides are settled (:mod:`tracker.sides`).
+SETTLE_BY = ("evidence", "odd_part")
 #: How the particle cloud becomes a pose (:mod:`tracker.pose`).
 POSE_ESTIMATES = ("particles", "mean")
 #: How the soft neighbours' rows become a pose latent (:mod:`tracker.volume_model`).
@@ -155,12 +157,26 @@ class TrackingParams:
         every row either way. A model without augmentation bodies, or trained before the rows'
         bodies were recorded, has one body: the two are the same.
     settle_sides : bool
-        With ``front_back``: a whole sequence (``run``, ``run_batch``, ``volpose track
-        --settle-sides``) is tracked twice, the second time around the first pass's headings
-        with their sides settled by the performer's own odd part over the whole take
-        (:mod:`tracker.sides`). It helps performers whose odd part keeps its sign and turns
-        round those whose limbs swing from front to back, so it is off by default
-        (docs/results.md). The live step cannot look ahead and never does this.
+        With ``front_back``: a whole sequence (``run``, ``run_batch``, ``volpose track``) is
+        tracked twice, the second time around the first pass's headings with their sides
+        settled over the whole take (:mod:`tracker.sides`, by ``settle_by``). Default True;
+        the live step cannot look ahead and never does this.
+    settle_by : {"evidence", "odd_part"}
+        With ``settle_sides``, how a take's sides are settled: ``"evidence"`` (default), each
+        side's squared distance to the nearest row of the training body nearest the performer
+        over the whole take (the ``"nearest"`` heading term), every frame's weighed with every
+        other's by a two-state HMM that changes side with probability ``settle_switch_prob``
+        per frame (forward-backward); ``"odd_part"``, the performer's own odd part (an EM over
+        the take).
+    settle_switch_prob : float
+        ``"evidence"`` only: the HMM's chance per frame that the side changes (default 1e-4:
+        the side of a whole take is one decision unless many frames agree otherwise).
+    smooth_window : int
+        A whole sequence's output joint angles (``run``, ``run_batch``, ``volpose track``) are
+        the mean direction of those of this many frames centred on each frame, within runs of
+        frames tracked without a gap or a re-initialisation, and so are the headings, their
+        runs also broken where the tracker turned round (:mod:`tracker.smoothing`). Default
+        5; 0 or 1: none. Odd. The live step cannot look ahead and is never smoothed.
     back_mapping : {"neighbours", "gp"}
         Turned descriptor -> latent point: soft nearest training descriptors (default; needs
         a dense training take), or the seed method's back-mapping GP.
@@ -206,7 +222,10 @@ class TrackingParams:
     front_back: bool = True
     switch_prob: float = 0.005
     side_rows: str = "nearest_body"
-    settle_sides: bool = False
+    settle_sides: bool = True
+    settle_by: str = "evidence"
+    settle_switch_prob: float = 1e-4
+    smooth_window: int = 5
     back_mapping: str = "neighbours"
     neighbour_temperature: float = 0.1
     neighbour_floor: float = 0.5
@@ -248,6 +267,13 @@ class TrackingParams:
              self.side_rows),
             (isinstance(self.settle_sides, bool | np.bool_),
              "settle_sides must be True or False", self.settle_sides),
+            (self.settle_by in SETTLE_BY, f"settle_by must be one of {SETTLE_BY}",
+             self.settle_by),
+            (_real(self.settle_switch_prob) and 0 < self.settle_switch_prob < 0.5,
+             "settle_switch_prob must be in (0, 0.5)", self.settle_switch_prob),
+            (_whole(self.smooth_window, 0) and (self.smooth_window <= 1
+                                                or self.smooth_window % 2 == 1),
+             "smooth_window must be 0 or an odd whole number of frames", self.smooth_window),
             (_real(self.switch_prob) and 0 < self.switch_prob < 0.5,
              "switch_prob must be in (0, 0.5)", self.switch_prob),
             (self.back_mapping in BACK_MAPPINGS, f"back_mapping must be one of {BACK_MAPPINGS}",

@@ -13,11 +13,14 @@ adds the pose regression (:mod:`tracker.pose`). Three ways to use it:
 With :attr:`TrackingParams.settle_sides` a whole sequence (``run`` from its start,
 ``run_batch``) is tracked twice: the first pass's headings have their front and back settled
 over the take (:mod:`tracker.sides`) and :meth:`VolumeTracker.settle` tracks it again around
-them. The live step has no look-ahead and is the first pass alone.
+them. A whole sequence's joint angles and headings are then smoothed over
+:attr:`TrackingParams.smooth_window` frames (:meth:`VolumeTracker.smoothed`). The live step has
+no look-ahead and is the first pass alone, unsmoothed.
 
-Stepping frame by frame with one key gives the same numbers as ``run``'s first pass with it:
-the filter folds its frame counter into the key. :func:`tracker.live.track_capture` feeds a capture
-folder through the live step (read, carve, describe, step).
+Stepping frame by frame with one key gives the same numbers as ``run``'s first pass with it,
+before smoothing: the filter folds its frame counter into the key.
+:func:`tracker.live.track_capture` feeds a capture folder through the live step (read, carve,
+describe, step).
 
 Example
 -------
@@ -30,7 +33,7 @@ Example
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 
 import jax
@@ -171,16 +174,39 @@ class VolumeTracker:
     def run(self, observations: VolumeObservation, valid, key, state: FilterState | None = None
             ) -> tuple[FilterState, FrameEstimate]:
         """A sequence ``(n_frames, ...)`` through ``lax.scan`` (twice with
-        :attr:`TrackingParams.settle_sides`: :meth:`settle`)."""
+        :attr:`TrackingParams.settle_sides`: :meth:`settle`), then :meth:`smoothed`; continued
+        from a given ``state`` (a sequence's later part), one pass and no smoothing."""
         valid_j = jnp.asarray(valid, bool)
         # A sequence continued from a given belief is not settled (its start is elsewhere).
         whole = state is None and not isinstance(observations, GuidedObservation)
         if state is None:
             state = self.initial_state(observations, valid_j, key)
         out = _tracker_run(self.filter, self._pose_args, state, observations, valid_j, key)
-        if not (self.settles and whole):
+        if not whole:
             return out
-        return self.settle(observations, valid, out[1].heading, key)
+        if self.settles:
+            out = self.settle(observations, valid, out[1].heading, key)
+        return out[0], self.smoothed(out[1])
+
+    def smoothed(self, frames: FrameEstimate) -> FrameEstimate:
+        """Whole sequences' estimates ``(..., n_frames, ...)`` with their joint angles
+        smoothed over :attr:`TrackingParams.smooth_window` frames (:mod:`tracker.smoothing`;
+        the same estimates when it is 0 or 1)."""
+        from tracker.smoothing import smooth_angles, smooth_headings
+
+        w = self.params.smooth_window
+        if w <= 1:
+            return frames
+        a = np.asarray(frames.angles)
+        h = np.asarray(frames.heading)
+        a2 = a.reshape((-1,) + a.shape[-2:])
+        h2 = h.reshape(a2.shape[:2])
+        has = np.asarray(frames.has_estimate, bool).reshape(a2.shape[:2])
+        re = np.asarray(frames.reinitialised, bool).reshape(a2.shape[:2])
+        angles = np.stack([smooth_angles(a2[b], has[b], re[b], w) for b in range(len(a2))])
+        heading = np.stack([smooth_headings(h2[b], has[b], re[b], w) for b in range(len(a2))])
+        return replace(frames, angles=jnp.asarray(angles.reshape(a.shape), a.dtype),
+                       heading=jnp.asarray(heading.reshape(h.shape), h.dtype))
 
     @property
     def settles(self) -> bool:
@@ -189,15 +215,34 @@ class VolumeTracker:
 
     def guided(self, observations: VolumeObservation, valid, heading) -> GuidedObservation:
         """A sequence's observations ``(n_frames, ...)`` with the headings a first pass
-        tracked, ``heading (n_frames,)`` radians, settled front to back
-        (:func:`tracker.sides.settle_sides`) as their guides."""
-        from tracker.sides import odd_part, settle_sides, settled_headings
+        tracked, ``heading (n_frames,)`` radians, settled front to back as their guides
+        (:mod:`tracker.sides`), by :attr:`TrackingParams.settle_by`: ``"evidence"``, each side's
+        heading term against the nearest body, weighed over the whole take
+        (:func:`tracker.sides.settle_by_evidence` on the first pass's headings with its turns
+        round taken out); ``"odd_part"``, the performer's own odd part
+        (:func:`tracker.sides.settle_sides`)."""
+        from tracker.sides import (
+            odd_part,
+            settle_by_evidence,
+            settle_sides,
+            settled_headings,
+            unturned,
+        )
 
         vm = self.filter.model
-        V = np.asarray(_turned(vm, observations.keys, observations.n,
-                               jnp.asarray(heading, jnp.float32)))
-        flip = settle_sides(odd_part(V, vm.bins), np.asarray(valid, bool))
-        guide = settled_headings(np.asarray(heading, np.float64), flip)
+        valid = np.asarray(valid, bool)
+        if self.params.settle_by == "evidence":
+            base = unturned(heading)
+            d = np.asarray(_side_distances(vm, self.filter.params, observations.keys,
+                                           observations.n, jnp.asarray(base, jnp.float32)))
+            flip = settle_by_evidence(d, valid, float(self.filter.params["w"]),
+                                      self.params.settle_switch_prob)
+        else:
+            base = np.asarray(heading, np.float64)
+            V = np.asarray(_turned(vm, observations.keys, observations.n,
+                                   jnp.asarray(heading, jnp.float32)))
+            flip = settle_sides(odd_part(V, vm.bins), valid)
+        guide = settled_headings(base, flip)
         return GuidedObservation(observations.keys, observations.n,
                                  jnp.asarray(guide, jnp.float32))
 
@@ -221,15 +266,18 @@ class VolumeTracker:
 
     def run_batch(self, observations: VolumeObservation, valid, keys
                   ) -> tuple[FilterState, FrameEstimate]:
-        """Many sequences ``(n_seq, n_frames, ...)`` in one compiled call (``vmap`` of run)."""
+        """Many sequences ``(n_seq, n_frames, ...)`` in one compiled call (``vmap`` of run),
+        each whole: settled with :attr:`TrackingParams.settle_sides`, then :meth:`smoothed`."""
         valid = np.asarray(valid, bool)
         out = self._run_batch(observations, valid, keys)
-        if not self.settles or isinstance(observations, GuidedObservation):
+        if isinstance(observations, GuidedObservation):
             return out
-        heading = np.asarray(out[1].heading)
-        guided = [self.guided(jax.tree.map(lambda a, b=b: a[b], observations), valid[b],
-                              heading[b]) for b in range(valid.shape[0])]
-        return self._run_batch(jax.tree.map(lambda *a: jnp.stack(a), *guided), valid, keys)
+        if self.settles:
+            heading = np.asarray(out[1].heading)
+            guided = [self.guided(jax.tree.map(lambda a, b=b: a[b], observations), valid[b],
+                                  heading[b]) for b in range(valid.shape[0])]
+            out = self._run_batch(jax.tree.map(lambda *a: jnp.stack(a), *guided), valid, keys)
+        return out[0], self.smoothed(out[1])
 
     def _run_batch(self, observations, valid: np.ndarray, keys):
         states = pf_mod.stack_states([
@@ -247,6 +295,14 @@ class VolumeTracker:
 # -- the jitted programs ----------------------------------------------------------------------
 # The filter and the pose arguments are pytrees (arrays traced, the model static), so one
 # compiled scan serves every tracker whose arrays have the same shapes.
+
+@partial(jax.jit, static_argnums=0)
+def _side_distances(vm, params, keys, n, heading):
+    """Each frame's :meth:`GPDMVolumeModel.side_distances` around its heading, ``(n_frames, 2,
+    G)``."""
+    return jax.vmap(lambda k, c, h: vm.side_distances(params, VolumeObservation(k, c), h))(
+        keys, n, heading)
+
 
 @partial(jax.jit, static_argnums=0)
 def _turned(vm, keys, n, heading):

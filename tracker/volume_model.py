@@ -415,6 +415,22 @@ class GPDMVolumeModel:
         )
         return side_ll, self._chosen(params, new_aux, z_psi, best)
 
+    def side_distances(self, params, observation, centre):
+        """Both sides' nearest squared distances to each training body's rows ``(2, G)``: side
+        0 over the candidates around ``centre`` (radians), side 1 around ``centre + pi``, as
+        a frame's side evidence is weighed (with :attr:`by_body` a body per column, else one
+        column: every row). For :attr:`TrackingParams.settle_by` ``"evidence"``."""
+        offsets = jnp.asarray(self.params.psi_offsets(), jnp.float32)
+        m = offsets.shape[0]
+        c = jnp.asarray(centre, jnp.float32)
+        V = self.rotated(observation, jnp.concatenate([c + offsets, c + jnp.pi + offsets]))
+        V = V.astype(jnp.float32)
+        d2 = jnp.maximum(jnp.sum(V * V, axis=1)[:, None] - 2.0 * V @ params["train_V32"].T
+                         + params["train_V32_sq"][None, :], 0.0)  # (2m, N)
+        per = (_per_body(d2, self.body_runs, self.n_bodies) if self.by_body
+               else jnp.min(d2, axis=1, keepdims=True))
+        return jnp.stack([jnp.min(per[:m], axis=0), jnp.min(per[m:], axis=0)])
+
     def reinit(self, params, observation, aux, key):
         n = self.n_particles
         psis = self.grid(aux["heading"].dtype)
@@ -477,12 +493,18 @@ def _nearest_body(totals, d2, runs):
     of body does not lean to either side. One pass over ``d2``: each run's nearest row per
     candidate, then each body's nearest over its runs.
     """
-    cols = [jnp.min(d2[:, a:b], axis=1) for _, a, b in runs]
-    per = jnp.stack([functools.reduce(jnp.minimum, [c for c, r in zip(cols, runs, strict=True)
-                                                    if r[0] == g])
-                     for g in range(totals.shape[0])], axis=1)  # (n_psi, G)
+    per = _per_body(d2, runs, totals.shape[0])
     totals = totals + jnp.min(per, axis=0).astype(totals.dtype)
     return jnp.take(per, jnp.argmin(totals), axis=1), totals
+
+
+def _per_body(d2, runs, n_bodies: int):
+    """Each body's nearest squared distance ``(n_psi, G)`` from the distances to every row
+    ``(n_psi, N)``: each run's nearest row, then each body's nearest over its runs."""
+    cols = [jnp.min(d2[:, a:b], axis=1) for _, a, b in runs]
+    return jnp.stack([functools.reduce(jnp.minimum, [c for c, r in zip(cols, runs, strict=True)
+                                                     if r[0] == g])
+                      for g in range(n_bodies)], axis=1)
 
 
 def _wrap(angle):

@@ -12,15 +12,25 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from descriptor.cylindrical import rotate
 from tests.tracker.test_volume_model import (
     DPARAMS,
+    N_TRAIN,
     PARAMS,
     angle_error,
     toy_descriptor,
     toy_model,
     toy_observations,
 )
-from tracker.sides import odd_part, settle_sides, settled_headings
+from tracker.sides import (
+    TURN,
+    odd_part,
+    settle_by_evidence,
+    settle_sides,
+    settled_headings,
+    side_posterior,
+    unturned,
+)
 from tracker.tracking import VolumeTracker
 from tracker.volume_model import GuidedObservation
 
@@ -119,10 +129,10 @@ def test_guided_settles_the_first_pass_headings(turning):
     The first pass here had frames 12-27 half a turn off. On this toy the EM does not undo all
     of them: its arm swings from the front to the back, so its odd part changes sign with the
     phase and the split follows the pose (the limit the module docstring gives)."""
-    from descriptor.cylindrical import rotate
 
     ph, psi, obs, valid = turning
-    tracker = VolumeTracker(toy_model(), replace(PARAMS, settle_sides=True))
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, settle_sides=True,
+                                                 settle_by="odd_part"))
     first = psi.copy()
     first[12:28] += np.pi
     guided = tracker.guided(obs, valid, first)
@@ -151,3 +161,113 @@ def test_run_settles_whole_sequences_only(turning):
     _, c = settling.run(obs, valid, key, state=state)
     _, d = plain.run(obs, valid, key, state=state)
     np.testing.assert_array_equal(np.asarray(c.heading), np.asarray(d.heading))
+
+
+def _brute_posterior(ev, p):
+    """P(side 1) on every frame by summing over every path of sides (2**n of them)."""
+    import itertools
+
+    n = len(ev)
+    num, den = np.zeros(n), 0.0
+    for path in itertools.product((0, 1), repeat=n):
+        logp = np.log(0.5) + sum(ev[t, path[t]] for t in range(n)) + sum(
+            np.log(p if path[t] != path[t - 1] else 1 - p) for t in range(1, n))
+        w = np.exp(logp)
+        den += w
+        num += w * np.array(path)
+    return num / den
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 7), st.sampled_from([1e-3, 0.05, 0.3]), st.integers(0, 2**31 - 1))
+def test_side_posterior_is_the_sum_over_paths(n, p, seed):
+    ev = np.random.default_rng(seed).normal(0.0, 2.0, (n, 2))
+    # Forward-backward against the enumeration: the same sums of at most 128 positive terms
+    # (log-sum-exp in one, plain sums in the other), equal to ~1e-12.
+    np.testing.assert_allclose(side_posterior(ev, p), _brute_posterior(ev, p), atol=1e-10)
+
+
+def test_side_posterior_weighs_the_whole_take():
+    """Ten frames that mildly prefer side 1, then ninety that prefer side 0 by as much: with a
+    rare switch the whole take is side 0; with a likely one the first ten frames are side 1."""
+    ev = np.zeros((100, 2))
+    ev[:10, 1] = 1.0
+    ev[10:, 0] = 1.0
+    assert not (side_posterior(ev, 1e-6) > 0.5).any()
+    np.testing.assert_array_equal(side_posterior(ev, 0.2) > 0.5, np.arange(100) < 10)
+
+
+def test_unturned_by_hand():
+    # A turn round between frames 1 and 2 (and back between 3 and 4): taken out; a steady
+    # turn of 0.5 rad per frame is not a turn round.
+    h = np.array([0.1, 0.2, 0.3 - np.pi, 0.4 - np.pi, 0.5, 0.6])
+    np.testing.assert_allclose(unturned(h), [0.1, 0.2, 0.3, 0.4, 0.5, 0.6], atol=1e-12)
+    steady = np.mod(0.5 * np.arange(12) + np.pi, 2 * np.pi) - np.pi
+    assert 0.5 < TURN
+    np.testing.assert_allclose(unturned(steady), steady, atol=1e-12)
+    assert unturned(np.zeros(0)).shape == (0,)
+
+
+def test_settle_by_evidence_by_hand():
+    """Two bodies; body 1 is nearer the performer over the take (sum of its better side's
+    distances 3 against 9), so its distances decide: side 1 on frames 0-1, side 0 after; the
+    unusable frame carries nothing, whatever its distances hold."""
+    d = np.zeros((5, 2, 2))
+    d[:, :, 0] = [[3, 2], [3, 2], [2, 3], [2, 3], [0, 0]]
+    d[:, :, 1] = [[5, 0.5], [5, 0.5], [0.5, 5], [0.5, 5], [-50, 50]]
+    valid = np.array([True, True, True, True, False])
+    np.testing.assert_array_equal(settle_by_evidence(d, valid, 1.0, 0.01),
+                                  [True, True, False, False, False])
+    assert not settle_by_evidence(d, np.zeros(5, bool), 1.0, 0.01).any()
+
+
+def test_side_distances_against_numpy():
+    """Each side's nearest squared distance to each body's rows, over the candidates around
+    the heading and around its opposite, against numpy with ``descriptor.rotate``; the toy has
+    one body, so two are made by hand (its two training cycles), as in test_volume_model."""
+    from tracker.volume_model import body_runs, observation_from_descriptor
+
+    tracker = VolumeTracker(toy_model(), PARAMS)
+    vm, params = tracker.filter.model, tracker.filter.params
+    bodies = np.repeat([0, 1], N_TRAIN // 2)
+    two = replace(vm, body_runs=body_runs(bodies), params=replace(vm.params, front_back=True))
+    assert two.by_body
+    d = toy_descriptor(2.0, 0.3)
+    train_V = np.asarray(toy_model().backmap.X, np.float64)
+    offsets = np.asarray(vm.params.psi_offsets(), np.float32)
+    heading = np.float32(0.25)
+    ref = np.zeros((2, 2))
+    for side in (0, 1):
+        psis = heading + np.float32(side * np.pi) + offsets
+        V = rotate(d, -psis.astype(np.float64))
+        d2 = np.sum((V[:, None, :] - train_V[None]) ** 2, axis=-1)
+        ref[side] = [d2[:, bodies == g].min() for g in (0, 1)]
+    obs = observation_from_descriptor(d)
+    got = np.asarray(two.side_distances(params, obs, heading))
+    # float32 rotation and distances (|a|^2 - 2 a.b + |b|^2 of features summing to 1).
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-6)
+    one = np.asarray(vm.side_distances(params, obs, heading))  # one body: every row
+    np.testing.assert_allclose(one[:, 0], ref.min(axis=1), rtol=1e-4, atol=1e-6)
+
+
+def test_guided_by_evidence(turning):
+    """``settle_by="evidence"``: the first pass's headings with their turns round taken out,
+    both sides' distances there, the whole take's HMM, and the settled headings as guides,
+    worked out again with ``side_distances`` frame by frame and the numpy functions; the first
+    pass here had frames 12-27 half a turn off, and the evidence undoes them."""
+    ph, psi, obs, valid = turning
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, settle_sides=True))
+    assert tracker.params.settle_by == "evidence"
+    vm, params = tracker.filter.model, tracker.filter.params
+    first = psi.copy()
+    first[12:28] += np.pi
+    guided = tracker.guided(obs, valid, first)
+    base = unturned(first)
+    d = np.stack([np.asarray(vm.side_distances(params, jax.tree.map(lambda a, t=t: a[t], obs),
+                                               np.float32(base[t])))
+                  for t in range(T)])
+    ref = settled_headings(base, settle_by_evidence(d, valid, float(params["w"]),
+                                                    tracker.params.settle_switch_prob))
+    np.testing.assert_allclose(np.degrees(angle_error(np.asarray(guided.guide), ref)), 0.0,
+                               atol=1e-3)
+    assert np.degrees(angle_error(np.asarray(guided.guide), psi)).max() < 10.0

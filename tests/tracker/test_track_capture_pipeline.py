@@ -159,3 +159,35 @@ def test_settle_is_the_live_pass_tracked_again(scene):
                              jax.random.key(3))
     np.testing.assert_array_equal(got.estimates.heading, np.asarray(want.heading, np.float64))
     np.testing.assert_array_equal(got.estimates.angles, np.asarray(want.angles, np.float64))
+
+
+def test_track_capture_smooths_the_take(scene):
+    """With ``smooth_window`` the take's angles and headings are the live pass's smoothed as
+    ``VolumeTracker.smoothed`` smooths them (the blank frame breaks the window), and the root
+    positions follow the smoothed headings; ``smooth=False`` keeps the live pass."""
+    from tracker.live import root_positions
+    from tracker.smoothing import smooth_angles, smooth_headings
+
+    cams, frames, tracker = scene
+    smoothing = VolumeTracker(tracker.model, replace(PARAMS, smooth_window=3))
+    live = track_capture(tracker, MemoryCapture(cams, frames), seed=3, box=BOX, progress=False)
+    raw = track_capture(smoothing, MemoryCapture(cams, frames), seed=3, box=BOX,
+                        progress=False, smooth=False)
+    got = track_capture(smoothing, MemoryCapture(cams, frames), seed=3, box=BOX,
+                        progress=False)
+    for f in ESTIMATE_FIELDS:
+        np.testing.assert_array_equal(getattr(raw.estimates, f), getattr(live.estimates, f))
+    e = live.estimates
+    # float32 estimates smoothed in float64, then stored as float32.
+    np.testing.assert_allclose(got.estimates.angles,
+                               smooth_angles(e.angles, e.has_estimate, live.reinitialised, 3),
+                               atol=1e-6)
+    heading = smooth_headings(e.heading, e.has_estimate, live.reinitialised, 3)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (got.estimates.heading - heading))), 0.0,
+                               atol=1e-6)
+    assert np.abs(got.estimates.angles - e.angles).max() > 1e-4  # it did smooth
+    centroids = live.estimates.root_position - root_positions(
+        tracker.model, np.zeros_like(live.estimates.root_position), e.heading)
+    np.testing.assert_allclose(got.estimates.root_position,
+                               root_positions(tracker.model, centroids,
+                                              got.estimates.heading), atol=1e-5)

@@ -51,12 +51,12 @@ DPARAMS = DescriptorParams(5, 16, 2, capacity=8192)
 #: test_log_likelihood_is_eq4, and the demo's tests track with them. The GP means are exact
 #: (``gp_tolerance=None``), as they were when the toy's figures in these tests were measured;
 #: the subsets are tested in test_kernels.py, and the demo's and bench's tests track with them.
-#: One pass per sequence (``settle_sides=False``, whatever the default): these tests measure
-#: the filter itself, as the live step runs it; the second pass is tested in
-#: tests/tracker/test_sides.py.
+#: One pass per sequence, not smoothed (``settle_sides=False``, ``smooth_window=0``, whatever
+#: the defaults): these tests measure the filter itself, as the live step runs it; the second
+#: pass is tested in tests/tracker/test_sides.py, the smoothing in test_smoothing.py.
 PARAMS = TrackingParams(n_particles=64, n_psi=16, n_search=16, nu_scale=1.0, w_scale=1.0,
                         dynamics_noise=0.5, back_mapping="gp", gp_tolerance=None,
-                        settle_sides=False)
+                        settle_sides=False, smooth_window=0)
 
 _U = np.random.default_rng(0)
 _U_TORSO, _U_ARMS, _U_LEGS, _U_BELLY = (_U.random((1600, 2)), _U.random((2, 500)),

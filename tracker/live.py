@@ -96,9 +96,9 @@ def track_capture(tracker: VolumeTracker, capture, *, seed: int = 0, box=None,
         the frames' observations are kept for it, 4 bytes per surface voxel). Default:
         ``tracker.settles`` (:attr:`TrackingParams.settle_sides` with ``front_back``).
     smooth : bool
-        Smooth the joint angles over the take as :meth:`VolumeTracker.smoothed` does
-        (default True; nothing changes when the window is 0 or 1). False: the live
-        estimates as they were.
+        Smooth the joint angles and headings over the take as :meth:`VolumeTracker.smoothed`
+        does (default True; nothing changes when the window is 0 or 1). False: the estimates
+        unsmoothed.
 
     Returns
     -------

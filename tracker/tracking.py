@@ -189,9 +189,9 @@ class VolumeTracker:
         return out[0], self.smoothed(out[1])
 
     def smoothed(self, frames: FrameEstimate) -> FrameEstimate:
-        """Whole sequences' estimates ``(..., n_frames, ...)`` with their joint angles
-        smoothed over :attr:`TrackingParams.smooth_window` frames (:mod:`tracker.smoothing`;
-        the same estimates when it is 0 or 1)."""
+        """Whole sequences' estimates ``(..., n_frames, ...)`` with their joint angles and
+        headings smoothed over :attr:`TrackingParams.smooth_window` frames
+        (:mod:`tracker.smoothing`; the same estimates when it is 0 or 1)."""
         from tracker.smoothing import smooth_angles, smooth_headings
 
         w = self.params.smooth_window
@@ -233,8 +233,8 @@ class VolumeTracker:
         valid = np.asarray(valid, bool)
         if self.params.settle_by == "evidence":
             base = unturned(heading)
-            d = np.asarray(_side_distances(vm, self.filter.params, observations.keys,
-                                           observations.n, jnp.asarray(base, jnp.float32)))
+            d = _side_distances_chunked(vm, self.filter.params, observations,
+                                        np.asarray(base, np.float32))
             flip = settle_by_evidence(d, valid, float(self.filter.params["w"]),
                                       self.params.settle_switch_prob)
         else:
@@ -302,6 +302,24 @@ def _side_distances(vm, params, keys, n, heading):
     G)``."""
     return jax.vmap(lambda k, c, h: vm.side_distances(params, VolumeObservation(k, c), h))(
         keys, n, heading)
+
+
+#: Frames per call of :func:`_side_distances`: its ``(frames, candidates, rows)`` distances
+#: stay a few tens of MB, whatever the take's length.
+SIDE_CHUNK = 256
+
+
+def _side_distances_chunked(vm, params, observations, heading: np.ndarray) -> np.ndarray:
+    """:func:`_side_distances` over a whole take ``(n_frames, 2, G)``, :data:`SIDE_CHUNK`
+    frames at a time (the last chunk padded with its last frame, so one program serves all)."""
+    n = len(heading)
+    out = []
+    for a in range(0, n, SIDE_CHUNK):
+        idx = np.minimum(np.arange(a, a + SIDE_CHUNK), n - 1)
+        d = _side_distances(vm, params, jnp.asarray(observations.keys)[idx],
+                            jnp.asarray(observations.n)[idx], jnp.asarray(heading[idx]))
+        out.append(np.asarray(d)[: min(SIDE_CHUNK, n - a)])
+    return np.concatenate(out) if out else np.zeros((0, 2, vm.n_bodies if vm.by_body else 1))
 
 
 @partial(jax.jit, static_argnums=0)

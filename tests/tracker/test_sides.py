@@ -250,11 +250,16 @@ def test_side_distances_against_numpy():
     np.testing.assert_allclose(one[:, 0], ref.min(axis=1), rtol=1e-4, atol=1e-6)
 
 
-def test_guided_by_evidence(turning):
+@pytest.mark.parametrize("chunk", [256, 7])
+def test_guided_by_evidence(turning, chunk, monkeypatch):
     """``settle_by="evidence"``: the first pass's headings with their turns round taken out,
     both sides' distances there, the whole take's HMM, and the settled headings as guides,
     worked out again with ``side_distances`` frame by frame and the numpy functions; the first
-    pass here had frames 12-27 half a turn off, and the evidence undoes them."""
+    pass here had frames 12-27 half a turn off, and the evidence undoes them. The take's
+    distances come the same in chunks of 7 frames (the last one padded) as in one."""
+    from tracker import tracking
+
+    monkeypatch.setattr(tracking, "SIDE_CHUNK", chunk)
     ph, psi, obs, valid = turning
     tracker = VolumeTracker(toy_model(), replace(PARAMS, settle_sides=True))
     assert tracker.params.settle_by == "evidence"

@@ -217,15 +217,14 @@ def capture_frames(capture_path: Path, model) -> tuple[list, np.ndarray, np.ndar
     None without ground truth)."""
     import mocap
     from carve.capture import open_capture
-    from carve.hull import build_tables
-    from descriptor.sequence import describe_frames, usable
+    from descriptor.sequence import capture_frames as described
+    from descriptor.sequence import usable
     from tracker.settings import settings_of
     from tracker.volume_model import observation_from_descriptor
 
     st = settings_of(model)
     cap = open_capture(capture_path)
-    tables = build_tables(cap.cameras, params=st.carving)
-    descs = [f.descriptor for f in describe_frames(cap.iter_frames(), tables, st.descriptor)]
+    descs = [f.descriptor for f in described(cap, st.carving, st.descriptor)]
     truth = cap.ground_truth()
     heading = None if truth is None else mocap.root_trajectory(truth)[1][:len(descs)]
     return ([observation_from_descriptor(d, st.descriptor.capacity) for d in descs],

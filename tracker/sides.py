@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["odd_part", "settle_sides", "settled_headings", "unturned", "side_posterior",
-           "settle_by_evidence", "TURN"]
+__all__ = ["odd_part", "settle_sides", "settled_headings", "turns", "unturned",
+           "side_posterior", "settle_by_evidence", "TURN"]
 
 #: A heading change between consecutive frames larger than this (radians) is a turn round of
 #: the tracker (:func:`unturned`): no performer turns by a quarter turn in one frame.
@@ -102,17 +102,21 @@ def settled_headings(heading: np.ndarray, flip: np.ndarray) -> np.ndarray:
     return np.mod(h + np.pi, 2 * np.pi) - np.pi
 
 
+def turns(heading: np.ndarray) -> np.ndarray:
+    """Where the tracker turned round ``(n,)`` bool: the heading (radians) jumped by more than
+    :data:`TURN` from the frame before (never the first frame)."""
+    h = np.asarray(heading, np.float64)
+    return np.r_[False, np.abs(np.angle(np.exp(1j * np.diff(h)))) > TURN] if h.size else \
+        np.zeros(0, bool)
+
+
 def unturned(heading: np.ndarray) -> np.ndarray:
     """The tracked headings ``(n,)`` (radians) with the tracker's own turns round taken out:
     after every jump by more than :data:`TURN` between consecutive frames, the headings that
     follow are turned back by half a turn. The result follows the performer's turning
     continuously, on the first frame's side throughout; wrapped into [-pi, pi)."""
     h = np.asarray(heading, np.float64)
-    if h.size == 0:
-        return h.copy()
-    jumps = np.abs(np.angle(np.exp(1j * np.diff(h)))) > TURN
-    flips = np.r_[0, np.cumsum(jumps)] % 2
-    return settled_headings(h, flips.astype(bool))
+    return settled_headings(h, (np.cumsum(turns(h)) % 2).astype(bool))
 
 
 def side_posterior(log_evidence: np.ndarray, switch_prob: float) -> np.ndarray:

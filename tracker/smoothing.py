@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tracker.sides import TURN
+from tracker.sides import turns
 
 __all__ = ["smooth_angles", "smooth_headings", "runs"]
 
@@ -91,6 +91,5 @@ def smooth_headings(heading: np.ndarray, has_estimate: np.ndarray, reinitialised
         Radians in (-pi, pi]; frames without an estimate unchanged.
     """
     h = np.asarray(heading, np.float64)
-    jump = np.abs(np.angle(np.exp(1j * np.diff(h)))) > TURN
-    breaks = np.asarray(reinitialised, bool) | np.r_[False, jump]
+    breaks = np.asarray(reinitialised, bool) | turns(h)
     return smooth_angles(h[:, None], has_estimate, breaks, window)[:, 0]

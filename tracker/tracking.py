@@ -313,11 +313,11 @@ def _side_distances_chunked(vm, params, observations, heading: np.ndarray) -> np
     """:func:`_side_distances` over a whole take ``(n_frames, 2, G)``, :data:`SIDE_CHUNK`
     frames at a time (the last chunk padded with its last frame, so one program serves all)."""
     n = len(heading)
+    keys, counts = jnp.asarray(observations.keys), jnp.asarray(observations.n)
     out = []
     for a in range(0, n, SIDE_CHUNK):
         idx = np.minimum(np.arange(a, a + SIDE_CHUNK), n - 1)
-        d = _side_distances(vm, params, jnp.asarray(observations.keys)[idx],
-                            jnp.asarray(observations.n)[idx], jnp.asarray(heading[idx]))
+        d = _side_distances(vm, params, keys[idx], counts[idx], jnp.asarray(heading[idx]))
         out.append(np.asarray(d)[: min(SIDE_CHUNK, n - a)])
     return np.concatenate(out) if out else np.zeros((0, 2, vm.n_bodies if vm.by_body else 1))
 

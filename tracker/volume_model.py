@@ -299,10 +299,7 @@ class GPDMVolumeModel:
         d2 = nearest = z_psi = None
         p = self.params
         if p.heading_term == "nearest" or p.back_mapping == "neighbours":
-            # ||a - b||^2 = |a|^2 - 2 a.b + |b|^2: one (n_psi, N) matrix product.
-            cross = V @ params["train_V32"].T
-            vv = jnp.sum(V * V, axis=1)
-            d2 = jnp.maximum(vv[:, None] - 2.0 * cross + params["train_V32_sq"][None, :], 0.0)
+            d2 = _row_distances(params, V)
             nearest = jnp.min(d2, axis=1)
         if p.back_mapping == "neighbours":
             # Soft nearest neighbours: training rows within a few times the nearest squared
@@ -424,9 +421,7 @@ class GPDMVolumeModel:
         m = offsets.shape[0]
         c = jnp.asarray(centre, jnp.float32)
         V = self.rotated(observation, jnp.concatenate([c + offsets, c + jnp.pi + offsets]))
-        V = V.astype(jnp.float32)
-        d2 = jnp.maximum(jnp.sum(V * V, axis=1)[:, None] - 2.0 * V @ params["train_V32"].T
-                         + params["train_V32_sq"][None, :], 0.0)  # (2m, N)
+        d2 = _row_distances(params, V.astype(jnp.float32))  # (2m, N)
         per = (_per_body(d2, self.body_runs, self.n_bodies) if self.by_body
                else jnp.min(d2, axis=1, keepdims=True))
         return jnp.stack([jnp.min(per[:m], axis=0), jnp.min(per[m:], axis=0)])
@@ -496,6 +491,14 @@ def _nearest_body(totals, d2, runs):
     per = _per_body(d2, runs, totals.shape[0])
     totals = totals + jnp.min(per, axis=0).astype(totals.dtype)
     return jnp.take(per, jnp.argmin(totals), axis=1), totals
+
+
+def _row_distances(params, V):
+    """Squared distances ``(n, N)`` of descriptors ``(n, D)`` (float32) to the training rows:
+    ``||a - b||^2 = |a|^2 - 2 a.b + |b|^2``, one matrix product, clipped at 0."""
+    cross = V @ params["train_V32"].T
+    vv = jnp.sum(V * V, axis=1)
+    return jnp.maximum(vv[:, None] - 2.0 * cross + params["train_V32_sq"][None, :], 0.0)
 
 
 def _per_body(d2, runs, n_bodies: int):

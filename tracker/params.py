@@ -169,8 +169,14 @@ class TrackingParams:
         per frame (forward-backward); ``"odd_part"``, the performer's own odd part (an EM over
         the take).
     settle_switch_prob : float
-        ``"evidence"`` only: the HMM's chance per frame that the side changes (default 1e-4:
-        the side of a whole take is one decision unless many frames agree otherwise).
+        ``"evidence"`` only: the HMM's chance per frame that the side changes (default 1e-3:
+        with ``settle_temperature``, the side of a whole take is one decision unless many
+        frames agree otherwise).
+    settle_temperature : float
+        ``"evidence"`` only: a side's log-evidence on a frame is minus its distance over this
+        many times the heading term's width ``w``. Consecutive frames show much the same volume,
+        so their evidence is far from independent; taken at face value (1), a run of frames
+        that misleads together outweighs the rest of the take. Default 10.
     smooth_window : int
         A whole sequence's output joint angles (``run``, ``run_batch``, ``volpose track``) are
         the mean direction of those of this many frames centred on each frame, within runs of
@@ -224,7 +230,8 @@ class TrackingParams:
     side_rows: str = "nearest_body"
     settle_sides: bool = True
     settle_by: str = "evidence"
-    settle_switch_prob: float = 1e-4
+    settle_switch_prob: float = 1e-3
+    settle_temperature: float = 10.0
     smooth_window: int = 5
     back_mapping: str = "neighbours"
     neighbour_temperature: float = 0.1
@@ -271,6 +278,8 @@ class TrackingParams:
              self.settle_by),
             (_real(self.settle_switch_prob) and 0 < self.settle_switch_prob < 0.5,
              "settle_switch_prob must be in (0, 0.5)", self.settle_switch_prob),
+            (_real(self.settle_temperature) and self.settle_temperature > 0,
+             "settle_temperature must be positive", self.settle_temperature),
             (_whole(self.smooth_window, 0) and (self.smooth_window <= 1
                                                 or self.smooth_window % 2 == 1),
              "smooth_window must be 0 or an odd whole number of frames", self.smooth_window),

@@ -163,8 +163,9 @@ def settle_by_evidence(distances: np.ndarray, valid: np.ndarray, width: float,
     body ``g`` turned to side ``s`` (0: the :func:`unturned` heading, 1: half a turn from it).
     The body is the one nearest the performer over the whole take (the least sum over the
     usable frames of its better side's distance); a side's log-evidence on a frame is minus
-    its distance to that body over ``width`` (the heading term's width, as the tracker weighs
-    it), and :func:`side_posterior` weighs every frame's evidence with every other's.
+    its distance to that body over ``width`` (the tracker passes the heading term's width
+    times :attr:`TrackingParams.settle_temperature`), and :func:`side_posterior` weighs every
+    frame's evidence with every other's.
 
     Parameters
     ----------

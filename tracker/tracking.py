@@ -235,8 +235,8 @@ class VolumeTracker:
             base = unturned(heading)
             d = _side_distances_chunked(vm, self.filter.params, observations,
                                         np.asarray(base, np.float32))
-            flip = settle_by_evidence(d, valid, float(self.filter.params["w"]),
-                                      self.params.settle_switch_prob)
+            width = float(self.filter.params["w"]) * self.params.settle_temperature
+            flip = settle_by_evidence(d, valid, width, self.params.settle_switch_prob)
         else:
             base = np.asarray(heading, np.float64)
             V = np.asarray(_turned(vm, observations.keys, observations.n,

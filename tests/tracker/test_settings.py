@@ -30,6 +30,7 @@ from tracker.settings import ModelSettings, params_from_dict, params_to_dict, se
     (TrackingParams, {"side_rows": "nearest"}, "side_rows"),
     (TrackingParams, {"settle_by": "odd"}, "settle_by"),
     (TrackingParams, {"settle_switch_prob": 0.0}, "settle_switch_prob"),
+    (TrackingParams, {"settle_temperature": 0.0}, "settle_temperature"),
     (TrackingParams, {"smooth_window": 6}, "smooth_window"),
     (TrackingParams, {"smooth_window": 2.0}, "smooth_window"),
     (TrackingParams, {"pose_samples": 0}, "pose_samples"),

@@ -271,8 +271,40 @@ def test_guided_by_evidence(turning, chunk, monkeypatch):
     d = np.stack([np.asarray(vm.side_distances(params, jax.tree.map(lambda a, t=t: a[t], obs),
                                                np.float32(base[t])))
                   for t in range(T)])
-    ref = settled_headings(base, settle_by_evidence(d, valid, float(params["w"]),
+    width = float(params["w"]) * tracker.params.settle_temperature
+    ref = settled_headings(base, settle_by_evidence(d, valid, width,
                                                     tracker.params.settle_switch_prob))
     np.testing.assert_allclose(np.degrees(angle_error(np.asarray(guided.guide), ref)), 0.0,
                                atol=1e-3)
     assert np.degrees(angle_error(np.asarray(guided.guide), psi)).max() < 10.0
+
+
+@pytest.mark.parametrize("temperature", [1.0, 10.0])
+def test_settle_temperature_weighs_the_evidence(turning, temperature, monkeypatch):
+    """The whole take's evidence is each side's distance over ``settle_temperature`` times the
+    heading term's width: what ``guided`` hands the HMM, and what the HMM then decides. A run
+    of 16 frames whose evidence favours the other side clearly flips at 1 and stays put when
+    the evidence is ten times weaker than two changes of side cost (hand-made distances)."""
+    import tracker.sides as sides
+
+    ph, psi, obs, valid = turning
+    tracker = VolumeTracker(toy_model(), replace(PARAMS, settle_sides=True,
+                                                 settle_temperature=temperature))
+    seen = []
+    settle = sides.settle_by_evidence
+
+    def spy(d, ok, width, switch_prob):
+        seen.append(width)
+        return settle(d, ok, width, switch_prob)
+
+    monkeypatch.setattr(sides, "settle_by_evidence", spy)
+    tracker.guided(obs, valid, psi)
+    w = float(tracker.filter.params["w"])
+    np.testing.assert_allclose(seen, [w * temperature], rtol=1e-12)
+    # 16 frames each 2 nats for side 1 (distances 2 apart, at width 1) amid 24 frames as much
+    # for side 0: 32 nats against two changes of side at 1e-4 (18.4 nats); at width 10, 3.2.
+    d = np.zeros((40, 2, 1))
+    d[:, 1, 0] = 2.0
+    d[12:28] = [[2.0], [0.0]]
+    flips = settle(d, np.ones(40, bool), temperature, 1e-4)
+    assert flips[12:28].all() == (temperature == 1.0) and not flips[:12].any()

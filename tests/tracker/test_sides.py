@@ -282,9 +282,9 @@ def test_guided_by_evidence(turning, chunk, monkeypatch):
 @pytest.mark.parametrize("temperature", [1.0, 10.0])
 def test_settle_temperature_weighs_the_evidence(turning, temperature, monkeypatch):
     """The whole take's evidence is each side's distance over ``settle_temperature`` times the
-    heading term's width: what ``guided`` hands the HMM, and what the HMM then decides. A run
-    of 16 frames whose evidence favours the other side clearly flips at 1 and stays put when
-    the evidence is ten times weaker than two changes of side cost (hand-made distances)."""
+    heading term's width: what ``guided`` hands the HMM, and what the HMM then decides with
+    hand-made distances. A run of 16 frames whose evidence favours the other side flips at 1
+    (its 32 nats outweigh two changes of side) and stays put at 10 (3.2 nats do not)."""
     import tracker.sides as sides
 
     ph, psi, obs, valid = turning

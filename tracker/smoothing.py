@@ -65,16 +65,20 @@ def smooth_angles(angles: np.ndarray, has_estimate: np.ndarray, reinitialised: n
         return a.copy()
     half = window // 2
     run = runs(has_estimate, reinitialised)
+    n, c = a.shape
+    # A run's frames are consecutive: each frame's run spans [first, last + 1), and its window
+    # is the centred one clipped to that span, one running sum over the whole take serving all.
+    t = np.arange(n)
+    new_run = np.r_[True, run[1:] != run[:-1]]
+    first = np.maximum.accumulate(np.where(new_run, t, 0))
+    end = np.minimum.accumulate(np.where(np.r_[new_run[1:], True], t + 1, n)[::-1])[::-1]
+    lo, hi = np.maximum(t - half, first), np.minimum(t + half + 1, end)
     f = np.concatenate([np.cos(a), np.sin(a)], axis=1)
+    csum = np.concatenate([np.zeros((1, 2 * c)), np.cumsum(f, axis=0)])
+    mean = (csum[hi] - csum[lo]) / (hi - lo)[:, None]
+    has = run >= 0
     out = a.copy()
-    for r in np.unique(run[run >= 0]):
-        idx = np.flatnonzero(run == r)  # consecutive frames
-        csum = np.concatenate([np.zeros((1, f.shape[1])), np.cumsum(f[idx], axis=0)])
-        lo = np.maximum(np.arange(len(idx)) - half, 0)
-        hi = np.minimum(np.arange(len(idx)) + half + 1, len(idx))
-        mean = (csum[hi] - csum[lo]) / (hi - lo)[:, None]
-        c = a.shape[1]
-        out[idx] = np.arctan2(mean[:, c:], mean[:, :c])
+    out[has] = np.arctan2(mean[has, c:], mean[has, :c])
     return out
 
 
